@@ -14,7 +14,7 @@ setup(
                                     "datasets*", "analysis*"]),
     install_requires=[
         "numpy>=1.24",
-        "scipy>=1.11",
+        "scipy>=1.15",  # L-BFGS-B without shared state: restarts run side by side
         "pandas>=2.0",
         "statsmodels>=0.14",
         "filterpy>=1.4.5",

@@ -17,6 +17,7 @@ factor into 0 * inf.
 from __future__ import annotations
 
 import numpy as np
+from scipy.special import expit
 
 from .evidence import Evidence
 from .numerics import log1mexp, log_normal_mass, log_sigmoid
@@ -212,6 +213,22 @@ class Critique:
                 return np.broadcast_to(lp, np.broadcast_shapes(lp.shape, value.shape))
         lp_down, lp_zero, lp_up = self.log_probs(dt)
         return np.where(value > 0.5, lp_up, np.where(value < -0.5, lp_down, lp_zero))
+
+    def log_prob_gradient(self, dt: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """d log P(c | Δt = dt) / d(o_c, k_c, b_c), shape (3, n), for outcomes ``c`` at ``dt``."""
+        dt, c = np.asarray(dt, dtype=float), np.asarray(c, dtype=float)
+        o, kappa, beta = self.o, self.kappa, self.beta
+        s_up, s_dn = expit(kappa * (dt - o)), expit(kappa * (-dt - o))
+        d_up, d_dn = s_up * (1 - s_up), s_dn * (1 - s_dn)
+        scale = 1 - 3 * beta
+        lp_dn, lp_zero, lp_up = self.log_probs(dt)
+        # derivatives of P(+1) and P(-1); P(0) takes minus their sum
+        up = np.stack([-scale * d_up * kappa, scale * d_up * (dt - o), 1 - 3 * s_up])
+        dn = np.stack([-scale * d_dn * kappa, scale * d_dn * (-dt - o), 1 - 3 * s_dn])
+        dp = np.where(c > 0.5, up, np.where(c < -0.5, dn, -(up + dn)))
+        logp = np.where(c > 0.5, lp_up, np.where(c < -0.5, lp_dn, lp_zero))
+        with np.errstate(over="ignore", invalid="ignore"):
+            return np.nan_to_num(dp * np.exp(-logp), nan=0.0, posinf=0.0, neginf=0.0)
 
     def _log_up(self, dt: np.ndarray) -> np.ndarray:
         """log P(c = +1 | Δt = dt); log P(c = -1 | Δt) is the same at -dt."""

@@ -37,11 +37,13 @@ import numpy as np
 from scipy import optimize
 from scipy.special import expit
 
+from .batched import BatchedLikelihood
 from .cpds import Critique, build_network, mean_shift
 from .evidence import Evidence
 from .histogram import HistogramBackend
+from .lockstep import lockstep
 from .model import OPTIMo
-from .numerics import log_normal_mass, log_sigmoid
+from .numerics import log_normal_mass, log_sigmoid, phi_over_mass
 from .params import BOUNDS, PERSONAL, Params
 
 log = logging.getLogger(__name__)
@@ -164,25 +166,24 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
     began = time.perf_counter()
     staged = method != "hard" and coarse_bins is not None and coarse_bins < bins
     first = HistogramBackend(bins=coarse_bins) if staged else engine
-    runs = []
-    for n, start in enumerate(starts):
-        if method == "ml":
-            run = Restart(start, -math.inf, 0, True, ())
-        else:
-            run = _em(seqs, start, first, max_iter, tol_theta, tol_loglik, prior_sd, prior)
-        if method != "hard":
-            leader = max((r.loglik for r in runs), default=-math.inf)
-            # a coarse stage only has to find the hill that the fine stage will climb
-            tols = {"ftol": 1e-8, "gtol": 1e-3} if staged else {}
-            run = _ascend(seqs, run, first, max_ml_iter, prior_sd, prior, leader=leader,
-                          known=[r for r in runs if r.converged] if staged else (), **tols)
-        log.info("restart %d/%d: loglik %.4f after %d iterations%s (%d bins)", n + 1,
+    if method == "ml":
+        runs = [Restart(start, -math.inf, 0, True, ()) for start in starts]
+    else:
+        runs = [_em(seqs, start, first, max_iter, tol_theta, tol_loglik, prior_sd, prior)
+                for start in starts]
+    if method != "hard":
+        # a coarse stage only has to find the hill that the fine stage will climb
+        tols = {"ftol": 1e-8, "gtol": 1e-3} if staged else {}
+        runs = _climb(seqs, runs, first.bins, max_ml_iter, prior_sd, prior, abandon=staged,
+                      **tols)
+    for n, run in enumerate(runs):
+        log.info("restart %d/%d: loglik %.4f after %d iterations%s%s (%d bins)", n + 1,
                  len(starts), run.loglik, run.iterations,
-                 "" if run.converged else " (not converged)", first.bins)
-        runs.append(run)
+                 "" if run.converged else " (not converged)",
+                 f" (abandoned: {run.abandoned})" if run.abandoned else "", first.bins)
+    coarse = runs
     if staged:
-        coarse = runs
-        order = np.argsort([-r.loglik for r in coarse])
+        order = np.argsort([-r.loglik for r in coarse], kind="stable")
         chosen: list[Restart] = []
         for n in order:    # distinct optima only: skip restarts that landed on the same point
             if coarse[n].abandoned == "duplicate":
@@ -191,20 +192,18 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
                 chosen.append(coarse[n])
             if len(chosen) == refine:
                 break
-        runs = []
-        for run in chosen:
-            fine = _ascend(seqs, Restart(run.params, -math.inf, run.iterations, False, ()),
-                           engine, max_ml_iter, prior_sd, prior)
-            log.info("refined at %d bins: loglik %.4f", engine.bins, fine.loglik)
-            runs.append(fine)
+        runs = _climb(seqs, [Restart(r.params, -math.inf, r.iterations, False, ())
+                             for r in chosen], bins, max_ml_iter, prior_sd, prior)
+        for run in runs:
+            log.info("refined at %d bins: loglik %.4f", bins, run.loglik)
     best = max(runs, key=lambda r: r.loglik)
     summary = {
         "method": method + ("+MAP" if prior_sd else ""),
         "loglik": float(best.loglik),
         "steps": int(sum(len(s) for s in seqs)),
         "sequences": len(seqs),
-        "restarts": len(runs),
-        "restart_logliks": [float(r.loglik) for r in (coarse if staged else runs)],
+        "restarts": len(starts),
+        "restart_logliks": [float(r.loglik) for r in coarse],
         "refined_logliks": [float(r.loglik) for r in runs] if staged else [],
         "iterations": best.iterations,
         "converged": best.converged,
@@ -262,18 +261,69 @@ class _Abandon(Exception):
     """Raised inside the objective to stop a restart that cannot win; args[0] says why."""
 
 
-def _ascend(seqs, run: Restart, engine: HistogramBackend, max_iter: int, prior_sd,
-            prior, leader: float = -math.inf, patience: int = 40,
-            margin: float = 20.0, ftol: float = 1e-10, gtol: float = 1e-5,
-            known: Sequence[Restart] = (), maxcor: int = 30) -> Restart:
+def _climb(seqs, runs: Sequence[Restart], bins: int, max_iter: int, prior_sd, prior,
+           abandon: bool = False, **tols) -> list[Restart]:
+    """Ascend the log-likelihood from every run at once, their evaluations batched.
+
+    The restarts' L-BFGS-B searches run in lockstep (:func:`optimo.lockstep.lockstep`); each
+    round evaluates all their points in one :class:`~optimo.batched.BatchedLikelihood` pass,
+    and any point it cannot certify is recomputed by the exact histogram backend. With
+    ``abandon``, a restart learns each round the best likelihood of the others and the optima
+    already reached, so it can stop a climb it cannot win (see :func:`_ascend`).
+    """
+    template = runs[0].params
+    lik = BatchedLikelihood(seqs, bins, template.sigma_t, template.sigma_f, prior)
+    exact = HistogramBackend(bins=bins)
+    best = [r.loglik for r in runs]
+    finished: dict[int, Restart] = {}
+
+    def evaluate(live, thetas):
+        ll, grad, ok = lik(np.stack(thetas))
+        for n in np.flatnonzero(~ok).tolist():
+            try:
+                ll[n], grad[n] = loglik_gradient(seqs, template.with_vector(thetas[n]), exact,
+                                                 prior)
+            except ValueError:   # evidence impossible under these parameters
+                ll[n], grad[n] = -math.inf, 0.0
+        penalty = np.array([_penalty(PERSONAL, t, prior_sd)[0] for t in thetas])
+        ll = ll - penalty
+        grad = grad - np.stack([_penalty(PERSONAL, t, prior_sd)[1] for t in thetas])
+        for n, r in enumerate(live):
+            best[r] = max(best[r], ll[n])
+        replies = []
+        for n, r in enumerate(live):
+            if not abandon:
+                replies.append((ll[n], grad[n], -math.inf, []))
+                continue
+            leader = max((b for m, b in enumerate(best) if m != r), default=-math.inf)
+            # optima reached: finished converged restarts, and (to break ties) live ones
+            # listed earlier
+            known = [f.loglik for f in finished.values() if f.converged]
+            known += [best[m] for m in live if m < r]
+            replies.append((ll[n], grad[n], leader, known))
+        return replies
+
+    def search(n):
+        def run(request):
+            out = _ascend(request, runs[n], max_iter, **tols)
+            finished[n] = out
+            return out
+        return run
+
+    return lockstep([search(n) for n in range(len(runs))], evaluate)
+
+
+def _ascend(request, run: Restart, max_iter: int, patience: int = 40, margin: float = 20.0,
+            ftol: float = 1e-10, gtol: float = 1e-5, maxcor: int = 30) -> Restart:
     """Bounded quasi-Newton ascent of the observed-data log-likelihood from ``run.params``.
 
-    The search runs on rescaled coordinates (each parameter over its typical scale; ``k_c`` on a
-    log scale) so that L-BFGS-B sees a reasonably conditioned problem. A restart that after
-    ``patience`` evaluations still trails ``leader`` (the best likelihood of earlier restarts)
-    by more than ``margin`` nats is abandoned: it is climbing a hill it cannot win on. So is one
-    that has crept (less than 0.05 nats in 10 evaluations) to within 0.05 nats of an optimum in
-    ``known``: it is finishing a climb that an earlier restart already made.
+    ``request(theta)`` returns (log-likelihood with the prior, its gradient, the leader, the
+    known optima). The search runs on rescaled coordinates (each parameter over its typical
+    scale; ``k_c`` on a log scale) so that L-BFGS-B sees a reasonably conditioned problem. A
+    restart that after ``patience`` evaluations still trails the leader (the best likelihood
+    of the other restarts) by more than ``margin`` nats is abandoned: it is climbing a hill it
+    cannot win on. So is one that has crept (less than 0.05 nats in 10 evaluations) to within
+    0.05 nats of a known optimum: it is finishing a climb that another restart already made.
     """
     scale = np.array([_SCALE[n] for n in PERSONAL])
     logged = np.array([n in _LOG_SCALED for n in PERSONAL])
@@ -281,20 +331,18 @@ def _ascend(seqs, run: Restart, engine: HistogramBackend, max_iter: int, prior_s
     hi_t = np.array([BOUNDS[n][1] for n in PERSONAL])
     lo = _to_free(np.where(logged, _K_MIN, lo_t), scale, logged)
     hi = _to_free(hi_t, scale, logged)
-    sd = np.array([prior_sd.get(n, np.inf) for n in PERSONAL])
     template = run.params
     history = list(run.history)
     best = [run.loglik, run.params]
+    start = len(history)
+    trail: list[float] = []
 
     def objective(z):
         theta = np.clip(_from_free(z, scale, logged), lo_t, hi_t)
         params = template.with_vector(theta)
-        try:
-            ll, g = loglik_gradient(seqs, params, engine, prior)
-        except ValueError:       # evidence impossible under these parameters
+        ll, g, leader, known = request(theta)
+        if not np.isfinite(ll):       # evidence impossible under these parameters
             return 1e300, np.zeros_like(z)
-        ll -= 0.5 * np.sum((theta / sd) ** 2)
-        g = g - theta / sd**2
         history.append(ll)
         if ll > best[0]:
             best[:] = [ll, params]
@@ -302,21 +350,18 @@ def _ascend(seqs, run: Restart, engine: HistogramBackend, max_iter: int, prior_s
             raise _Abandon("trailing")
         trail.append(best[0])
         if len(trail) > 10 and trail[-1] - trail[-11] < 0.05 and any(
-                abs(best[0] - other.loglik) < 0.05 for other in known):
+                abs(best[0] - other) < 0.05 for other in known):
             raise _Abandon("duplicate")
         return -ll, -g * np.where(logged, theta, scale)
 
     z0 = np.clip(_to_free(run.params.vector(), scale, logged), lo, hi)
-    start = len(history)
-    trail: list[float] = []
     try:
         res = optimize.minimize(objective, z0, jac=True, method="L-BFGS-B",
                                 bounds=list(zip(lo, hi)),
                                 options={"maxiter": max_iter, "ftol": ftol, "gtol": gtol,
                                          "maxcor": maxcor})
     except _Abandon as why:
-        log.info("restart abandoned (%s) at loglik %.2f (leader %.2f)", why.args[0], best[0],
-                 leader)
+        log.info("restart abandoned (%s) at loglik %.2f", why.args[0], best[0])
         return Restart(best[1], best[0], run.iterations + len(history) - start, False,
                        tuple(history), why.args[0])
     return Restart(best[1], best[0], run.iterations + int(res.nit), bool(res.success),
@@ -477,8 +522,8 @@ def loglik_gradient(seqs: Sequence[Evidence], params: Params, backend: Histogram
         lo = ((dd - 0.5) / B - shift[c_]) / sigma
         hi = ((dd + 0.5) / B - shift[c_]) / sigma
         log_mass = log_normal_mass(lo, hi)
-        g_cfg = np.bincount(c_, weights=w_d[idx] * (_phi_ratio(lo, log_mass)
-                                                    - _phi_ratio(hi, log_mass)) / sigma,
+        g_cfg = np.bincount(c_, weights=w_d[idx] * (phi_over_mass(lo, log_mass)
+                                                    - phi_over_mass(hi, log_mass)) / sigma,
                             minlength=n_cfg)
         w_j = np.bincount(cfg[k] * B + j, weights=w, minlength=n_cfg * B)
         idx = np.flatnonzero(w_j)
@@ -486,8 +531,8 @@ def loglik_gradient(seqs: Sequence[Evidence], params: Params, backend: Histogram
         mu = centres[jj] + shift[c_]
         a0, a1 = -mu / sigma, (1 - mu) / sigma
         log_z = log_normal_mass(a0, a1)
-        g_cfg -= np.bincount(c_, weights=w_j[idx] * (_phi_ratio(a0, log_z)
-                                                     - _phi_ratio(a1, log_z)) / sigma,
+        g_cfg -= np.bincount(c_, weights=w_j[idx] * (phi_over_mass(a0, log_z)
+                                                     - phi_over_mass(a1, log_z)) / sigma,
                              minlength=n_cfg)
         grad[0:3] += np.stack([np.ones(n_cfg), inputs[:, 0], inputs[:, 0] - inputs[:, 1]]) @ g_cfg
         # eq 5.2 depends on the pair through (i, e, b, d); d log S(+-z) / dz = +-S(-+z)
@@ -510,30 +555,6 @@ def loglik_gradient(seqs: Sequence[Evidence], params: Params, backend: Histogram
             key = (s.c[k][seen].astype(int) + 1) * span + d[seen]
             agg = np.bincount(key, weights=w[seen], minlength=3 * span)
             idx = np.flatnonzero(agg)
-            grad[7:10] += _critique_gradient(params, (idx % span - (B - 1)) / B,
-                                             (idx // span - 1).astype(float), agg[idx])
+            grad[7:10] += Critique(s.c, params).log_prob_gradient(
+                (idx % span - (B - 1)) / B, (idx // span - 1).astype(float)) @ agg[idx]
     return (total, grad, paths) if with_paths else (total, grad)
-
-
-def _phi_ratio(z: np.ndarray, log_mass: np.ndarray) -> np.ndarray:
-    """phi(z) / mass, computed in log space (0 where z is infinite)."""
-    with np.errstate(over="ignore", invalid="ignore"):
-        out = np.exp(-0.5 * z * z - 0.5 * np.log(2 * np.pi) - log_mass)
-    return np.where(np.isfinite(z), out, 0.0)
-
-
-def _critique_gradient(params: Params, dt, c, w) -> np.ndarray:
-    """Posterior-weighted gradient of log P(c | Δt) in (o_c, k_c, b_c)."""
-    o, kappa, beta = params.o_c, params.k_c, params.b_c
-    s_up, s_dn = expit(kappa * (dt - o)), expit(kappa * (-dt - o))
-    d_up, d_dn = s_up * (1 - s_up), s_dn * (1 - s_dn)
-    scale = 1 - 3 * beta
-    lp_dn, lp_zero, lp_up = Critique(c, params).log_probs(dt)
-    # derivatives of P(+1) and P(-1); P(0) takes minus their sum
-    up = np.stack([-scale * d_up * kappa, scale * d_up * (dt - o), 1 - 3 * s_up])
-    dn = np.stack([-scale * d_dn * kappa, scale * d_dn * (-dt - o), 1 - 3 * s_dn])
-    dp = np.where(c > 0.5, up, np.where(c < -0.5, dn, -(up + dn)))
-    logp = np.where(c > 0.5, lp_up, np.where(c < -0.5, lp_dn, lp_zero))
-    with np.errstate(over="ignore", invalid="ignore"):
-        inv = np.exp(-logp)
-        return np.nan_to_num(dp * inv, nan=0.0, posinf=0.0, neginf=0.0) @ w

@@ -34,3 +34,14 @@ def log_normal_mass(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def log_sigmoid(x: np.ndarray) -> np.ndarray:
     """log(1 / (1 + exp(-x))) without overflow."""
     return special.log_expit(np.asarray(x, dtype=float))
+
+
+def phi_over_mass(z: np.ndarray, log_mass: np.ndarray) -> np.ndarray:
+    """phi(z) / mass for a standard-normal density phi and a mass given by its logarithm.
+
+    Computed in log space; 0 where z is infinite. This is the derivative of a log normal mass
+    with respect to one of its bounds.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):
+        out = np.exp(-0.5 * z * z - 0.5 * np.log(2 * np.pi) - log_mass)
+    return np.where(np.isfinite(z), out, 0.0)
