@@ -91,7 +91,7 @@ class BatchedLikelihood:
 
     def __init__(self, seqs: Sequence[Evidence], bins: int, sigma_t: float = 0.005,
                  sigma_f: float = 0.1, prior: Belief | None = None,
-                 tails: Sequence[float] = (1e-16, 1e-60, 0.0)):
+                 tails: Sequence[float] = (1e-16, 1e-60, 1e-200, 0.0)):
         if not tails or any(not 0 <= t < 1e-6 for t in tails):
             raise ValueError(f"tails must be numbers in [0, 1e-6), got {tails!r}")
         self.bins = B = int(bins)
@@ -136,19 +136,18 @@ class BatchedLikelihood:
         R = thetas.shape[0]
         ll, grad, ok = np.zeros(R), np.zeros((R, len(PERSONAL))), np.ones(R, dtype=bool)
         for s in self.seqs:
-            todo = np.arange(R)
+            todo = np.flatnonzero(ok)            # rows refused on an earlier sequence stay so
             for tail in self.tails:
+                passed = np.zeros(todo.size, dtype=bool)
                 for rows in self._groups(s, thetas[todo], tail):
                     a, g, o = _Pass(self, s, thetas[todo[rows]], tail).run()
-                    ll[todo[rows]] += np.where(o, a, 0.0)
-                    grad[todo[rows]] += g
-                    ok[todo[rows]] = o
-                todo = todo[~ok[todo]]
+                    ll[todo[rows[o]]] += a[o]
+                    grad[todo[rows[o]]] += g[o]
+                    passed[rows] = o
+                todo = todo[~passed]
                 if todo.size == 0:
                     break
-            if todo.size:
-                ok[todo] = False
-                break
+            ok[todo] = False
         return np.where(ok, ll, -np.inf), grad, ok
 
     def _groups(self, seq: _Sequence, thetas: np.ndarray, tail: float) -> list[np.ndarray]:
@@ -243,12 +242,14 @@ class _Pass:
         th, centres = self.theta, self.lik.centres
         R, B = th.shape[0], self.lik.bins
         codes = self.seq.interv
-        # index 4 = unobserved intervention (factor 1 inside [0, 1])
-        unobserved = np.where(self.outside, -np.inf, 0.0)
-        self.log_table = np.broadcast_to(unobserved, (R, 5, B, self.D)).copy()
+        # index 4 = unobserved intervention (factor 1 inside [0, 1]); only codes that occur
+        # are filled
+        present = np.unique(np.where(codes >= 0, codes, 4))
+        self.log_table = np.empty((R, 5, B, self.D))
+        self.log_table[:, present] = np.where(self.outside, -np.inf, 0.0)
         self.slope_ratio = np.zeros((R, 5, B, self.D))
         t = centres[:, None] + self.dt[None, :]      # t_k at the destination bin
-        for code in np.unique(codes[codes >= 0]).tolist():
+        for code in present[present < 4].tolist():
             i, e = divmod(code, 2)
             sign = 1.0 if i == 1 else -1.0
             x = sign * (th[:, 3, None, None] + th[:, 4, None, None] * t[None]
@@ -256,12 +257,17 @@ class _Pass:
             self.log_table[:, code] = np.where(self.outside, -np.inf, log_sigmoid(x))
             # d log S(x) / d(logit) = sign S(-x)
             self.slope_ratio[:, code] = sign * expit(-x)
-        self.row_scale, self.table = _row_scaled(self.log_table)
-        self.slope_table = self.table * self.slope_ratio
-        # dynamic range (nats) of each scaled table over the in-range band, per restart
-        with np.errstate(invalid="ignore"):
-            low = np.where(np.isfinite(self.log_table), self.log_table, np.inf).min(axis=3)
-            self.table_range = np.where(np.isfinite(low), self.row_scale - low, 0.0).max(axis=2)
+        self.row_scale = np.zeros((R, 5, B))
+        self.table = np.zeros((R, 5, B, self.D))
+        self.slope_table = np.zeros((R, 5, B, self.D))
+        self.table_range = np.zeros((R, 5))    # dynamic range (nats) over the in-range band
+        inside = ~self.outside
+        for code in present.tolist():
+            logi = self.log_table[:, code]
+            self.row_scale[:, code], self.table[:, code] = _row_scaled(logi)
+            self.slope_table[:, code] = self.table[:, code] * self.slope_ratio[:, code]
+            low = np.min(logi, axis=2, where=inside, initial=np.inf)
+            self.table_range[:, code] = np.max(self.row_scale[:, code] - low, axis=1)
 
     def _step_kernels(self, log_kernel: np.ndarray) -> None:
         """Per step: transition kernel times critique factor over the band, scaled to max 1.
@@ -297,6 +303,15 @@ class _Pass:
         self.code = code
         self.logkc = logkc
         self.wide = (kc_range + self.table_range[:, code] > _SAFE_RANGE).any(axis=0)
+        # that test is conservative; for the steps it flags, look at each source row's best
+        # product itself (the kernel at its band slots times the row's intervention factor)
+        for k in np.flatnonzero(self.wide).tolist():
+            logi = self.log_table[:, code[k]] - self.row_scale[:, code[k], :, None]
+            best = np.max(logi + (logkc[:, k] - top[:, k, None])[:, None, :], axis=2)
+            # rows no observation allows (scale -inf) carry no mass and do not count
+            best = np.where(np.isfinite(self.row_scale[:, code[k]] - self.log_z[:, g[k]]),
+                            best, 0.0)
+            self.wide[k] = bool(np.min(best) < -_SAFE_RANGE)
         self.kc[self.wide], self.kc_scale[self.wide] = 1.0, 0.0
         self._wide_tables: dict = {}
 
