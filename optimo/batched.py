@@ -54,8 +54,9 @@ _MAX_REL_ERROR = 1e-12
 _TABLE_BUDGET = 4_000_000
 #: Dynamic range (nats) the factored tables may span before a step gets a full table.
 _SAFE_RANGE = 700.0
-#: Fixed cost of one pass, in units of one restart's cost per band slot (measured).
-_PASS_COST = 30
+#: Fixed cost of one pass in units of one restart's cost per band slot and bin (measured:
+#: about 30 slots at 100 bins).
+_PASS_COST = 3000
 
 
 @dataclass(frozen=True)
@@ -163,7 +164,7 @@ class BatchedLikelihood:
         # tables at many steps (see _Pass._step_kernels); keep them apart from the others
         steep = np.abs(thetas[:, 4] + thetas[:, 5]) * width / self.bins > 0.5 * _SAFE_RANGE
         # greedy: a restart joins a group if one pass over the widened band costs less than
-        # a pass of its own (a pass costs about _PASS_COST band slots of per-step overhead)
+        # a pass of its own (a pass costs about _PASS_COST / B band slots of overhead)
         groups: list[list[int]] = []
         for r in np.lexsort((width, steep)).tolist():
             for grp in groups:
@@ -171,7 +172,7 @@ class BatchedLikelihood:
                     continue
                 now = max(hi[grp]) - min(lo[grp]) + 1
                 union = max(now, hi[r] - min(lo[grp]) + 1, max(hi[grp]) - lo[r] + 1)
-                if (len(grp) + 1) * union <= len(grp) * now + width[r] + _PASS_COST:
+                if (len(grp) + 1) * union <= len(grp) * now + width[r] + _PASS_COST / self.bins:
                     grp.append(r)
                     break
             else:

@@ -20,6 +20,13 @@ pass: by Fisher's identity it is the posterior expectation, over the latent pair
 (t_{k-1}, t_k), of the gradient of the complete-data log-likelihood. The restart with the
 highest likelihood wins, which is the thesis's selection criterion, now also the objective.
 
+The restarts climb side by side: their L-BFGS-B searches run in lockstep
+(:mod:`optimo.lockstep`) and each round's points are evaluated together by
+:class:`optimo.batched.BatchedLikelihood`, which gives the exact histogram likelihood and
+gradient for many parameter vectors in one pass (and refuses, for the exact backend to answer,
+any it cannot certify). Every restart first climbs on a coarse histogram; the best distinct
+results climb again on the full one.
+
 Beyond the thesis: an optional Gaussian prior on Θ (``prior_sd``) turns the M-step into a MAP
 step, which keeps separable intervention data from driving weights to their bounds; and a list of
 evidence sequences fits one Θ for a pooled group of users.
@@ -88,7 +95,7 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         backend=None, init: Sequence[Params] = (), method: str = "ml",
         max_iter: int = 100, tol_theta: float = 1e-3, tol_loglik: float = 1e-6,
         max_ml_iter: int = 400, prior_sd: dict[str, float] | None = None,
-        prior=None, bins: int = 300, coarse_bins: int | None = 100, refine: int = 2) -> OPTIMo:
+        prior=None, bins: int = 300, coarse_bins: int | None = 60, refine: int = 2) -> OPTIMo:
     """Personalise OPTIMo to one user's evidence (or to a pooled group) by hard EM.
 
     Parameters
@@ -134,9 +141,10 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         Histogram bins of the E-step and likelihood (the thesis's B = 300).
     coarse_bins, refine : int
         With ``"hard+ml"`` or ``"ml"``, every restart first runs to convergence on a
-        ``coarse_bins`` histogram (about 9x cheaper per step than 300 bins); the ``refine``
-        best distinct results are then ascended again at ``bins``, and the best of those wins.
-        ``coarse_bins=None`` runs every restart at ``bins``.
+        ``coarse_bins`` histogram (an evaluation there costs about a tenth of one at 300
+        bins); the ``refine`` best distinct results are then ascended again at ``bins``, and
+        the best of those wins. ``coarse_bins=None`` runs every restart at ``bins``. On
+        sampled users, 60 coarse bins found optima as good as 100 did, in less time.
 
     Returns
     -------
@@ -193,7 +201,8 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
             if len(chosen) == refine:
                 break
         runs = _climb(seqs, [Restart(r.params, -math.inf, r.iterations, False, ())
-                             for r in chosen], bins, max_ml_iter, prior_sd, prior)
+                             for r in chosen], bins, max_ml_iter, prior_sd, prior,
+                      abandon=True)
         for run in runs:
             log.info("refined at %d bins: loglik %.4f", bins, run.loglik)
     best = max(runs, key=lambda r: r.loglik)
@@ -314,15 +323,18 @@ def _climb(seqs, runs: Sequence[Restart], bins: int, max_iter: int, prior_sd, pr
 
 
 def _ascend(request, run: Restart, max_iter: int, patience: int = 40, margin: float = 20.0,
-            ftol: float = 1e-10, gtol: float = 1e-5, maxcor: int = 30) -> Restart:
+            ftol: float = 1e-10, gtol: float = 1e-5, maxcor: int = 30,
+            late: tuple[int, float] = (80, 5.0)) -> Restart:
     """Bounded quasi-Newton ascent of the observed-data log-likelihood from ``run.params``.
 
     ``request(theta)`` returns (log-likelihood with the prior, its gradient, the leader, the
     known optima). The search runs on rescaled coordinates (each parameter over its typical
     scale; ``k_c`` on a log scale) so that L-BFGS-B sees a reasonably conditioned problem. A
     restart that after ``patience`` evaluations still trails the leader (the best likelihood
-    of the other restarts) by more than ``margin`` nats is abandoned: it is climbing a hill it
-    cannot win on. So is one that has crept (less than 0.05 nats in 10 evaluations) to within
+    of the other restarts) by more than ``margin`` nats, or after ``late[0]`` evaluations by
+    more than ``late[1]``, is abandoned: it is climbing a hill it cannot win on. (On sampled
+    users, the restarts that ended best trailed by up to 20 nats after 30 evaluations but by
+    at most 3.2 after 60.) So is one that has crept (less than 0.05 nats in 10 evaluations) to within
     0.05 nats of a known optimum: it is finishing a climb that another restart already made.
     """
     scale = np.array([_SCALE[n] for n in PERSONAL])
@@ -346,7 +358,9 @@ def _ascend(request, run: Restart, max_iter: int, patience: int = 40, margin: fl
         history.append(ll)
         if ll > best[0]:
             best[:] = [ll, params]
-        if len(history) - start >= patience and best[0] < leader - margin:
+        spent = len(history) - start
+        if (spent >= patience and best[0] < leader - margin) or (
+                spent >= late[0] and best[0] < leader - late[1]):
             raise _Abandon("trailing")
         trail.append(best[0])
         if len(trail) > 10 and trail[-1] - trail[-11] < 0.05 and any(
