@@ -334,8 +334,9 @@ def _ascend(request, run: Restart, max_iter: int, patience: int = 40, margin: fl
     of the other restarts) by more than ``margin`` nats, or after ``late[0]`` evaluations by
     more than ``late[1]``, is abandoned: it is climbing a hill it cannot win on. (On sampled
     users, the restarts that ended best trailed by up to 20 nats after 30 evaluations but by
-    at most 3.2 after 60.) So is one that has crept (less than 0.05 nats in 10 evaluations) to within
-    0.05 nats of a known optimum: it is finishing a climb that another restart already made.
+    at most 3.2 after 60.) So is one that has crept (less than 0.05 nats in 10 evaluations)
+    to within 0.05 nats of a known optimum: it is finishing a climb that another restart
+    already made.
     """
     scale = np.array([_SCALE[n] for n in PERSONAL])
     logged = np.array([n in _LOG_SCALED for n in PERSONAL])
