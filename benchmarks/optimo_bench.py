@@ -4,10 +4,14 @@
   evidence sampled from the DBN (``datasets.sample_user``), next to ``optimo.reference``'s dense
   B x B transcription of eqs 5.1-5.7 on the same evidence, printed as ratios (> 1 = faster);
 * the particle backend on the same evidence (N = 2000, M = 200 smoother paths);
+* the likelihood and gradient of 10 parameter vectors on one user's 100 steps: the batched
+  engine (``optimo.batched``, all 10 in one pass) against the exact backend one by one;
 * the time to personalise one user (five 60 s sessions at W = 3 s, 10 restarts) and its
-  training log-likelihood next to that of the true parameters.
+  training log-likelihood next to that of the true parameters; with ``--users N``, also the
+  spread of that time over N users of a sampled cohort.
 
     python benchmarks/optimo_bench.py [--steps 1000] [--dense-steps 200] [--restarts 10]
+                                      [--users 8]
 """
 
 from __future__ import annotations
@@ -20,6 +24,8 @@ import numpy as np
 
 import datasets
 import optimo
+from optimo import em
+from optimo.batched import BatchedLikelihood
 from optimo.particle import ParticleBackend
 from optimo.reference import dense_filter, dense_smooth
 
@@ -33,6 +39,8 @@ def main() -> None:
                     help="steps given to the dense reference (its cost per step is constant)")
     ap.add_argument("--restarts", type=int, default=10)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--users", type=int, default=0,
+                    help="also personalise this many users of a sampled cohort")
     args = ap.parse_args()
     print(f"one process, {os.cpu_count()} cores visible; times are best of {args.repeats}")
 
@@ -68,6 +76,21 @@ def main() -> None:
         print(f"{name:34s}{t / K * 1e3:10.3f}{ref_t / (t / K):12.1f}")
 
     train, test = user.evidence.sessions(0, 5), user.evidence.sessions(5, 10)
+    rng = np.random.default_rng(1)
+    points = [em.random_params(rng, window_s=3.0) for _ in range(10)]
+    print(f"\nlikelihood + gradient of {len(points)} parameter vectors on {len(train)} steps")
+    print(f"{'':34s}{'ms/vector':>10s}{'exact/ours':>12s}")
+    for bins in (60, 300):
+        exact = optimo.HistogramBackend(bins)
+        t_ex, ref = best_of(lambda b=exact: [em.loglik_gradient([train], p, b) for p in points],
+                            args.repeats)
+        lik = BatchedLikelihood([train], bins)
+        t_b, (ll, _, ok) = best_of(lambda f=lik: f(np.stack([p.vector() for p in points])),
+                                   args.repeats)
+        err = max(abs(a - r[0]) for a, r in zip(ll, ref))
+        print(f"{f'exact backend, B={bins}':34s}{t_ex / len(points) * 1e3:10.2f}{1.0:12.1f}")
+        print(f"{f'batched, B={bins} ({ok.sum()} certified)':34s}"
+              f"{t_b / len(points) * 1e3:10.2f}{t_ex / t_b:12.1f}   max |loglik diff| {err:.1e}")
     t0 = time.perf_counter()
     fitted = optimo.fit(train, restarts=args.restarts, seed=0, window_s=3.0)
     t_fit = time.perf_counter() - t0
@@ -82,6 +105,19 @@ def main() -> None:
     for label, model in (("fitted", fitted), ("true parameters", true_model)):
         scores = optimo.evaluate(model, train, test).as_dict()
         print(f"{label:18s}" + "".join(f"{scores[n]:11.3f}" for n in names))
+    if args.users:
+        cohort = datasets.sample_cohort(args.users, seed=7, window_s=3.0, sessions=10,
+                                        session_s=60.0)
+        times, below = [], 0
+        for u in cohort:
+            part = u.evidence.sessions(0, 5)
+            t0 = time.perf_counter()
+            model = optimo.fit(part, restarts=args.restarts, seed=0, window_s=3.0)
+            times.append(time.perf_counter() - t0)
+            below += model.summary["loglik"] < optimo.OPTIMo(u.params).filter(part).loglik
+        print(f"\npersonalising {len(cohort)} cohort users ({args.restarts} restarts each): "
+              f"min {min(times):.1f} s, median {np.median(times):.1f} s, max {max(times):.1f} s;"
+              f" {below} of {len(cohort)} below the true parameters' training likelihood")
 
 
 if __name__ == "__main__":

@@ -52,8 +52,10 @@ from .params import PERSONAL, Params
 _MAX_REL_ERROR = 1e-12
 #: Largest number of (restart, step, bin) entries of one pass.
 _TABLE_BUDGET = 4_000_000
-#: Dynamic range (nats) the factored tables may span before a step gets a full table.
-_SAFE_RANGE = 700.0
+#: How far (nats) a source row's best product of factored tables may lie below 1 before the
+#: step gets a full table: doubles below exp(-708) are subnormal and imprecise, and they must
+#: stay below exp(-40) of every row's best product.
+_SAFE_RANGE = 650.0
 #: Fixed cost of one pass in units of one restart's cost per band slot and bin (measured:
 #: about 30 slots at 100 bins).
 _PASS_COST = 3000
@@ -357,23 +359,20 @@ class _Pass:
         tots = np.empty((K, R))
         f_scale = np.zeros(K)                 # log-scale of the feedback factor per step
         kc = self.kc[:, :, :, None]
-        # the source factors of each step relative to the largest weighted one: the source
-        # weights are alpha x rel, and rel also carries the backward recursion
-        self.rel = rel = np.empty((K, R, B))
         top = np.empty((K, R))
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             for k in range(K):
                 table, _, scale = self._step_table(k)
                 if scale is not None:
                     self.src[k] = scale
+                # source weights alpha x exp(src) relative to the largest row contribution
+                # (weight times the row's factors summed over the band): that row then sums
+                # to 1, so the step's total cannot sink towards the underflow range
                 la = np.log(alphas[k])
                 la += self.src[k]
-                top[k] = la.max(axis=1)
-                np.subtract(self.src[k], top[k][:, None], out=rel[k])
-                # capped: only a source the filter has (all but) ruled out can exceed the cap
-                np.minimum(rel[k], 700.0, out=rel[k])
-                np.exp(rel[k], out=rel[k])
-                np.multiply(alphas[k], rel[k], out=weights[k])
+                top[k] = (la + np.log(np.matmul(table, kc[k])[:, :, 0])).max(axis=1)
+                la -= top[k][:, None]
+                np.exp(la, out=weights[k])
                 np.multiply(weights[k][:, :, None], table, out=mid)
                 pred = np.matmul(diag, kc[k])[:, :, 0]
                 if k in seq.feedback:
@@ -384,18 +383,27 @@ class _Pass:
                 np.divide(pred, tot[:, None], out=alphas[k + 1])
             log_steps = top + self.kc_scale + f_scale[:, None] + np.log(tots)
         bounds = f_scale[:, None] + self._cut_bound(alphas[:-1])
-        # A step fails if its evidence had no mass left (impossible, or underflow inside the
-        # scaled product) or if the band may have cut more than _MAX_REL_ERROR of it.
-        fine = np.isfinite(log_steps) & (
-            bounds - log_steps <= math.log(_MAX_REL_ERROR))
-        ok = fine.all(axis=0)
+        # a step whose evidence had no mass left (impossible, or underflow inside the scaled
+        # product) cannot be used at all
+        ok = np.isfinite(log_steps).all(axis=0)
         if not ok.all():                      # keep the failed rows finite; they are dropped
             alphas[:, ~ok] = 1.0 / B
             weights[:, ~ok] = 1.0
-            rel[:, ~ok] = 1.0
         loglik = np.where(ok, log_steps.sum(axis=0), -np.inf)
-        grad, ok_back = self._backward(alphas, weights)
-        ok &= ok_back
+        grad, norms = self._backward(alphas, weights)
+        # What the band cut at step k, forward or backward, is at most exp(bounds - log_step)
+        # of the step's likelihood, and what underflowed (terms below the smallest normal
+        # double, which lose their precision, relative to a largest term of 1) at most
+        # B * D * 2**-1022 / tot of it. Their share
+        # of the whole likelihood is that times max beta / E_filter[beta] = tots / norms,
+        # which is large exactly when later evidence favours the states that were lost. The
+        # first-order relative error of the likelihood is the sum of the shares over steps.
+        lost_underflow = math.log(B * D) - 708.4 - np.log(tots)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            share = (np.exp(bounds - log_steps) + np.exp(lost_underflow)) * tots / norms
+            ok &= np.all((norms > 0) & np.isfinite(norms), axis=0)
+            ok &= np.nan_to_num(share, nan=np.inf).sum(axis=0) <= _MAX_REL_ERROR
+        ok &= np.isfinite(grad).all(axis=1)
         return loglik, np.where(ok[:, None], grad, 0.0), ok
 
     def _cut_bound(self, alphas: np.ndarray) -> np.ndarray:
@@ -406,7 +414,8 @@ class _Pass:
         unimodal), so the largest factor beyond each edge is at a known place. Where the log
         factors grow by g < z per sigma_t of trust change (z = the band's reach in sigma_t),
         the Gaussian tail tilted by that growth still holds at most ``tail`` of the mass, so
-        the factor at the first bin beyond the edge bounds the loss more tightly.
+        the factor at the first bin beyond the edge bounds the loss more tightly. All of it
+        in log space: the factors beyond the band can be far below the smallest double.
         """
         seq, lik, th = self.seq, self.lik, self.theta
         B, R, K = lik.bins, th.shape[0], seq.config.size
@@ -415,55 +424,52 @@ class _Pass:
         j = np.arange(B)
         # first and last in-range bin difference beyond each edge, and whether there is one
         sides = [(np.full(B, self.lo - 1), -j), (np.full(B, self.lo + self.D), B - 1 - j)]
-        exists = np.stack([sides[0][1] <= sides[0][0], sides[1][0] <= sides[1][1]])  # (2, B)
-        far = np.array([1 - B, B - 1], dtype=float)
+        none = np.where(np.stack([sides[0][1] <= sides[0][0], sides[1][0] <= sides[1][1]]),
+                        0.0, -np.inf)[:, None, :]                        # (2, 1, B)
         z = self.reach / (lik.sigma_t * B)
         slope = np.abs(th[:, 4] + th[:, 5]) + th[:, 8]               # per unit of trust
         f_slope = 1.0 / lik.sigma_f ** 2 + 1.0 / lik.sigma_f
 
         def interv(code):
             if code < 0:
-                return np.ones((2, R, B)), np.ones((2, R, B))
+                return np.zeros((2, R, B)) + none, np.zeros((2, R, B)) + none
             sign = 1.0 if code // 2 else -1.0
-            at = [np.exp(log_sigmoid(sign * (
-                th[:, 3, None] + th[:, 4, None] * (lik.centres + dd / B)
-                + th[:, 5, None] * dd / B + th[:, 6, None] * (code % 2))))
-                for side in sides for dd in side]
-            edge = np.stack([at[0], at[2]]) * exists[:, None]
-            return edge, np.maximum(edge, np.stack([at[1], at[3]]) * exists[:, None])
+            at = [log_sigmoid(sign * (th[:, 3, None] + th[:, 4, None] * (lik.centres + dd / B)
+                                      + th[:, 5, None] * dd / B + th[:, 6, None] * (code % 2)))
+                  for side in sides for dd in side]
+            edge = np.stack([at[0], at[2]]) + none
+            return edge, np.maximum(edge, np.stack([at[1], at[3]]) + none)
 
-        crit_edge, crit_sup = np.ones((4, 2, R)), np.ones((4, 2, R))   # index 3 = none
-        ends = np.array([self.lo - 1, far[0], self.lo + self.D, far[1]]) / B
+        crit_edge, crit_sup = np.zeros((4, 2, R)), np.zeros((4, 2, R))   # index 3 = none
+        ends = np.array([self.lo - 1, 1 - B, self.lo + self.D, B - 1]) / B
         for r, (o, k, bc) in enumerate(th[:, 7:10]):
-            lp = np.exp(np.stack(Critique(np.zeros(0), Params(o_c=o, k_c=k, b_c=bc))
-                                 .log_probs(ends)))                    # (3, 4)
+            lp = np.stack(Critique(np.zeros(0), Params(o_c=o, k_c=k, b_c=bc)).log_probs(ends))
             crit_edge[:3, :, r] = lp[:, [0, 2]]
             crit_sup[:3, :, r] = np.maximum(lp[:, [0, 2]], lp[:, [1, 3]])
 
-        interv_k = seq.interv
+        with np.errstate(divide="ignore"):
+            log_alpha = np.log(alphas)
         crit_k = np.where(seq.critique >= 0, seq.critique, 3)
-        near = np.zeros((K, R))
-        for code in np.unique(interv_k).tolist():
+        near = np.full((K, R), -np.inf)
+        for code in np.unique(seq.interv).tolist():
             i_edge, i_sup = interv(code)
-            for c in np.unique(crit_k[interv_k == code]).tolist():
-                edge = i_edge * crit_edge[c][:, :, None]
-                sup = i_sup * crit_sup[c][:, :, None]
-                steps = np.flatnonzero((interv_k == code) & (crit_k == c))
+            for c in np.unique(crit_k[seq.interv == code]).tolist():
+                edge = i_edge + crit_edge[c][:, :, None]
+                sup = i_sup + crit_sup[c][:, :, None]
+                steps = np.flatnonzero((seq.interv == code) & (crit_k == c))
                 plain = [k for k in steps.tolist() if k not in seq.feedback]
                 if plain:
-                    growth = slope * lik.sigma_t
-                    row = self._tighter(edge, sup, growth, z)
-                    near[plain] = np.einsum("krb,srb->kr", alphas[plain], row)
+                    row = self._tighter(edge, sup, slope * lik.sigma_t, z)
+                    near[plain] = _log_sum(log_alpha[plain][:, None] + row[None], axis=(1, 3))
                 for k in (k for k in steps.tolist() if k in seq.feedback):
-                    f_edge, f_sup = self._feedback_beyond(seq.feedback[k][0], sides, exists)
-                    growth = (slope + f_slope) * lik.sigma_t
-                    row = self._tighter(edge * f_edge[:, None], sup * f_sup[:, None], growth, z)
-                    near[k] = np.einsum("rb,srb->r", alphas[k], row)
-        with np.errstate(divide="ignore"):
-            return math.log(self.tail) + np.log(near)
+                    f_edge, f_sup = self._feedback_beyond(seq.feedback[k][0], sides)
+                    row = self._tighter(edge + f_edge[:, None], sup + f_sup[:, None],
+                                        (slope + f_slope) * lik.sigma_t, z)
+                    near[k] = _log_sum(log_alpha[k][None] + row, axis=(0, 2))
+        return math.log(self.tail) + near
 
     def _tighter(self, edge, sup, growth, z):
-        """Per-row bound: the factor at the first bin beyond the edge where the tilted-tail
+        """Per-row log bound: the factor at the first bin beyond the edge where the tilted-tail
         bound applies (log factors growing by less than z per sigma_t), else the largest one.
 
         For a bin q places beyond the edge the factor is at most edge * exp(g x) for any x in
@@ -471,19 +477,23 @@ class _Pass:
         tilted by exp(g x) from a distance a >= z >= g holds exp(-a^2 / 2) <= tail."""
         return np.where((growth <= z)[None, :, None], np.minimum(edge, sup), sup)
 
-    def _feedback_beyond(self, factor, sides, exists):
-        """Scaled feedback factor at the first bin beyond each edge and its largest value
+    def _feedback_beyond(self, factor, sides):
+        """Log scaled feedback factor at the first bin beyond each edge and its largest value
         beyond it (2, B): it is unimodal in t_k, so the largest is the one nearest its peak."""
         B, j, peak = self.lik.bins, np.arange(self.lik.bins), int(np.argmax(factor))
-        edge, sup = np.zeros((2, B)), np.zeros((2, B))
+        with np.errstate(divide="ignore"):
+            log_f = np.log(factor)
+        edge, sup = np.empty((2, B)), np.empty((2, B))
         for side, (first, last) in enumerate(sides):
-            a, b = np.clip(j + np.minimum(first, last), 0, B - 1), np.clip(
-                j + np.maximum(first, last), 0, B - 1)
-            edge[side] = np.where(exists[side], factor[np.clip(j + first, 0, B - 1)], 0.0)
-            sup[side] = np.where(exists[side], factor[np.clip(peak, a, b)], 0.0)
+            a = np.clip(j + np.minimum(first, last), 0, B - 1)
+            b = np.clip(j + np.maximum(first, last), 0, B - 1)
+            edge[side] = log_f[np.clip(j + first, 0, B - 1)]
+            sup[side] = log_f[np.clip(peak, a, b)]
         return edge, sup
 
     def _backward(self, alphas, weights) -> tuple[np.ndarray, np.ndarray]:
+        """Gradient (R, 10) and, per step, the posterior normaliser sum(pred * beta) (K, R)
+        in the forward's scaled units (beta scaled to a maximum of 1)."""
         seq, lik = self.seq, self.lik
         R, B, D, K = self.theta.shape[0], lik.bins, self.D, seq.config.size
         pad = self.pad
@@ -494,9 +504,9 @@ class _Pass:
         slope_src = np.zeros((K, R, B))      # intervention slope part per source bin
         joint = np.empty((K, R, B))          # unnormalised posterior of t_{k-1}
         norms = np.empty((K, R))
-        # states the filter rules out cannot matter earlier: keeping them out of the backward
-        # rescaling stops an irrelevant state from setting the scale
-        back = self.rel * (alphas[:-1] > 0)
+        # Every state keeps its beta, even one the filter has lost (alpha = 0 through the band
+        # or underflow): if later evidence favours it enough to matter, the relevant states'
+        # betas fall out of range, E_filter[beta] collapses, and the pass is refused (run()).
         beta = np.ones((R, B))
         kc = self.kc[:, None, :, :, None]
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
@@ -518,12 +528,15 @@ class _Pass:
                 np.matmul(post[None, :, None, :], parts, out=pair[k, :len(parts)])
                 if slope is not None:
                     np.multiply(post, summed[1], out=slope_src[k])
-                beta = back[k] * s
-                beta /= beta.max(axis=1)[:, None]
-        ok = np.all((norms > 0) & np.isfinite(norms), axis=0)
-        pair = pair[:, :, :, 0] * self.kc[:, None]                     # (K, 2, R, D)
+                lb = np.log(s)
+                lb += self.src[k]
+                lb -= lb.max(axis=1)[:, None]
+                beta = np.exp(lb)
+        ok = np.all((norms > 0) & np.isfinite(norms), axis=0)   # only keeps the rest finite
+        with np.errstate(invalid="ignore"):   # rows refused above may hold NaN
+            pair = pair[:, :, :, 0] * self.kc[:, None]                 # (K, 2, R, D)
         source = joint / np.where(ok, norms, 1.0)[:, :, None]
-        return self._gradient(pair[:, 0], source, slope_src, pair[:, 1]), ok
+        return self._gradient(pair[:, 0], source, slope_src, pair[:, 1]), norms
 
     def _gradient(self, slot, source, slope_src, slope_slot) -> np.ndarray:
         """Contract the pair posteriors with the derivatives of the log factors (Fisher).
@@ -558,7 +571,8 @@ class _Pass:
             c = np.repeat([-1.0, 0.0, 1.0], self.D)
             for r, (o, k, bc) in enumerate(self.theta[:, 7:10]):
                 cpd = Critique(np.zeros(0), Params(o_c=o, k_c=k, b_c=bc))
-                grad[r, 7:10] = cpd.log_prob_gradient(dt, c) @ w[:, r].reshape(-1)
+                with np.errstate(invalid="ignore", over="ignore"):   # NaN rows are refused
+                    grad[r, 7:10] = cpd.log_prob_gradient(dt, c) @ w[:, r].reshape(-1)
         return grad
 
 
@@ -572,3 +586,13 @@ def _row_scaled(log_table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     finite = np.isfinite(top)
     scaled = np.exp(log_table - np.where(finite, top, 0.0)[..., None])
     return np.where(finite, top, -np.inf), np.where(finite[..., None], scaled, 0.0)
+
+
+def _log_sum(log_x: np.ndarray, axis) -> np.ndarray:
+    """log(sum(exp(log_x))) over ``axis``; -inf where every term is -inf. (scipy's logsumexp
+    does the same with several times the overhead, which matters on these small arrays.)"""
+    top = log_x.max(axis=axis, keepdims=True)
+    top = np.where(np.isfinite(top), top, 0.0)
+    with np.errstate(divide="ignore"):
+        return np.log(np.exp(log_x - top).sum(axis=axis)) + np.squeeze(top, axis=axis)
+

@@ -2,10 +2,14 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.special import logsumexp
 
 import optimo
 from optimo import em
 from optimo.batched import BatchedLikelihood
+from optimo.cpds import build_network
 from optimo.params import PERSONAL
 
 from optimo_cases import MODERATE, random_evidence
@@ -114,3 +118,49 @@ def test_rejects_bad_tails():
     ev = random_evidence(np.random.default_rng(0), 5)
     with pytest.raises(ValueError, match="tails"):
         BatchedLikelihood([ev], 50, tails=(0.1,))
+
+
+def _log_space_loglik(params, ev, bins):
+    """Independent oracle: the forward recursion on the full grid, entirely in log space."""
+    net = build_network(params, ev)
+    c, edges = (np.arange(bins) + 0.5) / bins, np.arange(bins + 1) / bins
+    log_alpha, total = np.full(bins, -np.log(bins)), 0.0
+    for k in range(len(ev)):
+        log_m = net.transition.log_mass(edges[None, :-1], edges[None, 1:], c[:, None],
+                                        np.array([[k]]))
+        for obs in net.observations:
+            if not np.isnan(obs.values[k]):
+                log_m = log_m + obs.log_factor(np.array([[obs.values[k]]]), c[None, :],
+                                               c[:, None], np.array([[k]]))
+        log_pred = logsumexp(log_alpha[:, None] + log_m, axis=0)
+        step = logsumexp(log_pred)
+        if not np.isfinite(step):     # impossible evidence
+            return -np.inf
+        total += step
+        log_alpha = log_pred - step
+    return total
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_any_parameters_inside_the_bounds_agree_or_are_refused(seed):
+    # parameters drawn over the whole box of BOUNDS (log-uniform magnitudes): the engine must
+    # either certify the value of a full-grid log-space recursion or refuse it
+    rng = np.random.default_rng(seed)
+    ev = random_evidence(rng, 20, pc=0.4)
+    thetas = []
+    for _ in range(4):
+        theta = []
+        for name in PERSONAL:
+            lo, hi = optimo.BOUNDS[name]
+            mag = 10 ** rng.uniform(-4, np.log10(max(abs(lo), abs(hi))))
+            theta.append(float(np.clip(rng.choice([-1, 1]) * mag, lo, hi)))
+        thetas.append(theta)
+    ll, grad, ok = BatchedLikelihood([ev], 40)(np.array(thetas))
+    assert np.all(np.isfinite(grad))
+    for n, theta in enumerate(thetas):
+        ref = _log_space_loglik(MODERATE.with_vector(np.array(theta)), ev, 40)
+        if not np.isfinite(ref):      # impossible evidence: the engine must not certify it
+            assert not ok[n]
+        elif ok[n]:
+            assert ll[n] == pytest.approx(ref, rel=1e-10, abs=1e-8)
