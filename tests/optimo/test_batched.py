@@ -164,3 +164,20 @@ def test_any_parameters_inside_the_bounds_agree_or_are_refused(seed):
             assert not ok[n]
         elif ok[n]:
             assert ll[n] == pytest.approx(ref, rel=1e-10, abs=1e-8)
+
+
+def test_a_window_cut_that_later_evidence_favours():
+    # Found by the test above: with these extreme parameters the histogram backend's default
+    # windows (certified step by step) drop mass that the next step favours by about exp(300);
+    # the batched engine either refuses or agrees with the full-grid log-space recursion, and
+    # so does the histogram backend with a smaller tail.
+    rng = np.random.default_rng(0)
+    ev = random_evidence(rng, 20, pc=0.4)
+    params = MODERATE.with_vector(np.array([
+        0.0647, 0.0003, -0.2878, -0.1112, -0.2743, -61398.9434, -160.5201, 0.0, 5862.4863,
+        0.0063]))
+    truth = _log_space_loglik(params, ev, 40)
+    ll, _, ok = BatchedLikelihood([ev], 40)(params.vector()[None])
+    assert not ok[0] or ll[0] == pytest.approx(truth, rel=1e-10)
+    wide = optimo.OPTIMo(params, optimo.HistogramBackend(40, tail=1e-100)).filter(ev).loglik
+    assert wide == pytest.approx(truth, rel=1e-10)
