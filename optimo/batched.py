@@ -173,7 +173,7 @@ class BatchedLikelihood:
                 if steep[grp[0]] != steep[r] or len(grp) == cap:
                     continue
                 now = max(hi[grp]) - min(lo[grp]) + 1
-                union = max(now, hi[r] - min(lo[grp]) + 1, max(hi[grp]) - lo[r] + 1)
+                union = max(hi[grp].max(), hi[r]) - min(lo[grp].min(), lo[r]) + 1
                 if (len(grp) + 1) * union <= len(grp) * now + width[r] + _PASS_COST / self.bins:
                     grp.append(r)
                     break

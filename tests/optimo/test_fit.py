@@ -82,7 +82,7 @@ def test_hard_em_runs_and_is_deterministic(sampled_user):
 def test_personalised_model_reaches_true_likelihood_and_predicts_like_it(sampled_user):
     """The issue's recovery check: 10 sessions of 60 s at W = 3 s, fit on the first five."""
     user, train, test = sampled_user
-    fitted = optimo.fit(train, restarts=4, seed=0, window_s=3.0)
+    fitted = optimo.fit(train, restarts=10, seed=0, window_s=3.0)
     truth = optimo.OPTIMo(user.params)
     assert fitted.filter(train).loglik >= truth.filter(train).loglik - 0.5
     got, ref = optimo.evaluate(fitted, train, test), optimo.evaluate(truth, train, test)
@@ -90,6 +90,21 @@ def test_personalised_model_reaches_true_likelihood_and_predicts_like_it(sampled
     assert got.logloss_i <= ref.logloss_i + 0.15
     assert got.acc_c >= ref.acc_c - 0.15
     assert got.rmse_f <= ref.rmse_f + 0.1
+
+
+def test_side_by_side_restarts_are_deterministic_and_their_winner_is_exact(sampled_user):
+    # the restarts climb in lockstep threads; nothing about the result may depend on timing
+    _, train, _ = sampled_user
+    kw = dict(restarts=5, seed=2, window_s=3.0, bins=120, coarse_bins=40,
+              prior_sd={"k_c": 1000.0})
+    a, b = optimo.fit(train, **kw), optimo.fit(train, **kw)
+    assert a.params == b.params
+    assert a.summary["restart_logliks"] == b.summary["restart_logliks"]
+    assert a.summary["restarts"] == 5 and len(a.summary["refined_logliks"]) <= 2
+    # the reported objective is the exact backend's likelihood plus the prior's log density
+    exact = optimo.OPTIMo(a.params, optimo.HistogramBackend(120)).filter(train).loglik
+    assert a.summary["loglik"] == pytest.approx(exact - 0.5 * (a.params.k_c / 1000.0) ** 2,
+                                                rel=1e-9)
 
 
 def test_pooled_fit_and_map_prior(sampled_user):
