@@ -94,7 +94,7 @@ class BatchedLikelihood:
 
     def __init__(self, seqs: Sequence[Evidence], bins: int, sigma_t: float = 0.005,
                  sigma_f: float = 0.1, prior: Belief | None = None,
-                 tails: Sequence[float] = (1e-16, 1e-60, 1e-200, 0.0)):
+                 tails: Sequence[float] = (1e-30, 1e-100, 1e-250, 0.0)):
         if not tails or any(not 0 <= t < 1e-6 for t in tails):
             raise ValueError(f"tails must be numbers in [0, 1e-6), got {tails!r}")
         self.bins = B = int(bins)
@@ -365,20 +365,24 @@ class _Pass:
                 table, _, scale = self._step_table(k)
                 if scale is not None:
                     self.src[k] = scale
-                # source weights alpha x exp(src) relative to the largest row contribution
-                # (weight times the row's factors summed over the band): that row then sums
-                # to 1, so the step's total cannot sink towards the underflow range
+                # source weights alpha x exp(src), relative to the largest
                 la = np.log(alphas[k])
                 la += self.src[k]
-                top[k] = (la + np.log(np.matmul(table, kc[k])[:, :, 0])).max(axis=1)
-                la -= top[k][:, None]
-                np.exp(la, out=weights[k])
-                np.multiply(weights[k][:, :, None], table, out=mid)
-                pred = np.matmul(diag, kc[k])[:, :, 0]
-                if k in seq.feedback:
-                    factor, f_scale[k] = seq.feedback[k]
-                    pred *= factor
-                tot = pred.sum(axis=1)
+                top[k] = la.max(axis=1)
+                for attempt in range(2):
+                    np.exp(la - top[k][:, None], out=weights[k])
+                    np.multiply(weights[k][:, :, None], table, out=mid)
+                    pred = np.matmul(diag, kc[k])[:, :, 0]
+                    if k in seq.feedback:
+                        factor, f_scale[k] = seq.feedback[k]
+                        pred *= factor
+                    tot = pred.sum(axis=1)
+                    if attempt or np.all(tot > 1e-100):
+                        break
+                    # the heaviest source adds little: scale by each row's contribution
+                    # (weight times its factors summed over the band) instead, so that the
+                    # largest contributes 1 and the total stays clear of the underflow range
+                    top[k] = (la + np.log(np.matmul(table, kc[k])[:, :, 0])).max(axis=1)
                 tots[k] = tot
                 np.divide(pred, tot[:, None], out=alphas[k + 1])
             log_steps = top + self.kc_scale + f_scale[:, None] + np.log(tots)
