@@ -202,7 +202,7 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
                 break
         runs = _climb(seqs, [Restart(r.params, -math.inf, r.iterations, False, ())
                              for r in chosen], bins, max_ml_iter, prior_sd, prior,
-                      abandon=True)
+                      abandon=True, late=(40, 5.0))
         for run in runs:
             log.info("refined at %d bins: loglik %.4f", bins, run.loglik)
     best = max(runs, key=lambda r: r.loglik)
