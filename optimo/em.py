@@ -200,6 +200,8 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
                 chosen.append(coarse[n])
             if len(chosen) == refine:
                 break
+        # the candidates start on their hills, so one still 5 nats behind after 40
+        # evaluations is on a lower one
         runs = _climb(seqs, [Restart(r.params, -math.inf, r.iterations, False, ())
                              for r in chosen], bins, max_ml_iter, prior_sd, prior,
                       abandon=True, late=(40, 5.0))
