@@ -24,6 +24,14 @@ factor grows towards an open edge where the belief has mass, is computed on the 
 Extreme parameters and contradictory evidence are handled by keeping each factor table scaled to
 a maximum of 1 with its log-scale stored apart, and by redoing a step in log space whenever the
 scaled recursion would underflow.
+
+The window bound is certified against its own step only. Mass a window cut can matter later:
+evidence far more likely for the cut states than for the belief (seen with w_id = -61399,
+k_c = 5862 and a drift of 0.35 per window, a factor of about exp(300)) would then be scored
+against the wrong states. Such evidence makes some step improbable under the filtered belief,
+so a sequence with a step less likely than exp(-14) is run again with windows that keep all but
+1e-300 of the transition mass (about 37 sigma_t; a few times slower), the limit of what doubles
+can hold anyway.
 """
 
 from __future__ import annotations
@@ -37,6 +45,11 @@ from .beliefs import Belief, BeliefResult, ImpossibleEvidenceError, Prediction, 
 from .dbn import Network
 
 _UNDERFLOW = 1e-280
+#: A step whose evidence is less likely than exp(_SURPRISE) under the filtered belief may owe
+#: its likelihood to states the windows cut at earlier steps (each cut is certified only
+#: against its own step); such a sequence is run again with windows of tail _WIDE_TAIL.
+_SURPRISE = -14.0
+_WIDE_TAIL = 1e-300
 
 
 class HistogramBackend:
@@ -79,9 +92,23 @@ class HistogramBackend:
             return Belief.uniform(self.bins)
         return Belief(self.centres, prior.histogram(self.bins), "histogram", prior.p)
 
+    def widest(self) -> HistogramBackend:
+        """This backend with the widest windows, those used for surprising evidence."""
+        if self.tail <= _WIDE_TAIL:
+            return self
+        return HistogramBackend(self.bins, tail=_WIDE_TAIL, table_budget=self.table_budget)
+
+    def _widened(self, run: _Run) -> HistogramBackend | None:
+        """The backend to run again with, if ``run`` met surprising evidence (see _SURPRISE)."""
+        if run.least_step >= _SURPRISE or self.tail <= _WIDE_TAIL:
+            return None
+        return self.widest()
+
     def filter(self, net: Network, prior: Belief | None = None) -> BeliefResult:
         run = _Run(self, net, self.prior(prior))
         alphas, loglik = run.forward()
+        if (wide := self._widened(run)) is not None:
+            return wide.filter(net, prior)
         mean, std = moments(self.centres, alphas[1:])
         return BeliefResult(mean=mean, std=std, loglik=loglik,
                             last=Belief(self.centres, alphas[-1]), smoothed=False,
@@ -109,6 +136,8 @@ class HistogramBackend:
     def _smooth(self, net: Network, prior, pairs, threshold) -> BeliefResult:
         run = _Run(self, net, self.prior(prior))
         alphas, loglik = run.forward()
+        if (wide := self._widened(run)) is not None:
+            return wide._smooth(net, prior, pairs, threshold)
         smoothed = run.backward(alphas, pairs, threshold)
         mean, std = moments(self.centres, smoothed[1:])
         return BeliefResult(mean=mean, std=std, loglik=loglik,
@@ -119,6 +148,8 @@ class HistogramBackend:
         obs = net.observation(target)
         run = _Run(self, net.without(target), self.prior(prior))
         probs, loglik = run.forward(target=obs)
+        if (wide := self._widened(run)) is not None:
+            return wide.predict(net, target, prior)
         mle = obs.outcomes[np.argmax(probs, axis=1)]
         return Prediction(target=target, outcomes=obs.outcomes.copy(), probs=probs, mle=mle,
                           loglik=loglik)
@@ -352,6 +383,7 @@ class _Run:
         alphas = np.empty((K + 1, B))
         alphas[0] = alpha = self.alpha0
         loglik = 0.0
+        self.least_step = math.inf           # the smallest log-likelihood of one step
         self.fallback: set[int] = set()
         if target is not None:
             probs = np.empty((K, target.outcomes.size))
@@ -374,7 +406,9 @@ class _Run:
                     w, dest, scale = self._log_step(k, alpha)
                     pred = np.bincount(dest, weights=w.reshape(-1), minlength=B)
                     tot = pred.sum()
-                loglik += scale + math.log(tot)
+                step = scale + math.log(tot)
+                loglik += step
+                self.least_step = min(self.least_step, step)
                 alpha = pred / tot
                 alphas[k + 1] = alpha
                 if target is not None:

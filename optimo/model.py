@@ -199,11 +199,17 @@ class OnlineEstimator:
     """Live trust inference, one W-second window at a time.
 
     ``update`` runs exactly the batch filter's step on the new window, so a sequence of updates
-    equals ``model.filter`` on the same windows step for step.
+    equals ``model.filter`` on the same windows step for step. With the histogram backend the
+    updates use its widest windows: a batch filter that meets surprising evidence reruns the
+    whole sequence with them (see :class:`~optimo.HistogramBackend`), which a live estimator
+    cannot do after the fact.
     """
 
     def __init__(self, model: OPTIMo, prior: Belief | None = None) -> None:
         self.model = model
+        if isinstance(model.backend, HistogramBackend):
+            model = OPTIMo(model.params, model.backend.widest(), model.window_s)
+        self._stepper = model
         self.belief = model.backend.prior(as_belief(prior))
         self.steps = 0
         self.loglik = 0.0
@@ -213,7 +219,7 @@ class OnlineEstimator:
         """Consume one window (eq 5.6); return the filtered mean and standard deviation."""
         ev = Evidence.from_arrays([p], i=[i], e=[e], c=[c], f=[f],
                                   start=[self.steps * (self.model.window_s or 1.0)])
-        result = self.model.filter(ev, prior=self.belief)
+        result = self._stepper.filter(ev, prior=self.belief)
         self.belief = result.last
         self.steps += 1
         self.loglik += result.loglik

@@ -167,10 +167,10 @@ def test_any_parameters_inside_the_bounds_agree_or_are_refused(seed):
 
 
 def test_a_window_cut_that_later_evidence_favours():
-    # Found by the test above: with these extreme parameters the histogram backend's default
-    # windows (certified step by step) drop mass that the next step favours by about exp(300);
-    # the batched engine either refuses or agrees with the full-grid log-space recursion, and
-    # so does the histogram backend with a smaller tail.
+    # Found by the test above: with these extreme parameters windows certified step by step
+    # drop mass that the next step favours by about exp(300). The batched engine refuses or
+    # agrees with the full-grid log-space recursion; the histogram backend sees the improbable
+    # step, reruns with its widest windows and agrees too, and so does the online estimator.
     rng = np.random.default_rng(0)
     ev = random_evidence(rng, 20, pc=0.4)
     params = MODERATE.with_vector(np.array([
@@ -179,5 +179,11 @@ def test_a_window_cut_that_later_evidence_favours():
     truth = _log_space_loglik(params, ev, 40)
     ll, _, ok = BatchedLikelihood([ev], 40)(params.vector()[None])
     assert not ok[0] or ll[0] == pytest.approx(truth, rel=1e-10)
-    wide = optimo.OPTIMo(params, optimo.HistogramBackend(40, tail=1e-100)).filter(ev).loglik
-    assert wide == pytest.approx(truth, rel=1e-10)
+    model = optimo.OPTIMo(params, optimo.HistogramBackend(40))
+    batch = model.filter(ev)
+    assert batch.loglik == pytest.approx(truth, rel=1e-10)
+    assert model.smooth(ev).loglik == pytest.approx(truth, rel=1e-10)
+    online = model.online()
+    means = [online.update(*row)[0] for row in zip(ev.p, ev.i, ev.e, ev.c, ev.f)]
+    np.testing.assert_allclose(means, batch.mean, rtol=0, atol=1e-12)
+    assert online.loglik == pytest.approx(truth, rel=1e-10)
