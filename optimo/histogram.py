@@ -31,7 +31,9 @@ k_c = 5862 and a drift of 0.35 per window, a factor of about exp(300)) would the
 against the wrong states. Such evidence makes some step improbable under the filtered belief,
 so a sequence with a step less likely than exp(-14) is run again with windows that keep all but
 1e-300 of the transition mass (about 37 sigma_t; a few times slower), the limit of what doubles
-can hold anyway.
+can hold anyway: a state below exp(-745) of the belief is lost whatever the window, and evidence
+that later favours it by more than that (steps less likely than about exp(-160); seen only for
+parameter vectors at the far corners of BOUNDS) is beyond a filter of doubles.
 """
 
 from __future__ import annotations
