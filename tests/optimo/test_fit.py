@@ -107,6 +107,18 @@ def test_side_by_side_restarts_are_deterministic_and_their_winner_is_exact(sampl
                                                 rel=1e-9)
 
 
+def test_hard_em_then_likelihood_ascent(sampled_user):
+    _, train, _ = sampled_user
+    hard = optimo.fit(train, restarts=2, seed=4, method="hard", max_iter=8, bins=100)
+    both = optimo.fit(train, restarts=2, seed=4, method="hard+ml", max_iter=8, bins=100,
+                      coarse_bins=None)
+    assert both.summary["method"] == "hard+ml" and both.summary["restarts"] == 2
+    # the ascent starts from each hard-EM result, so it can only climb
+    assert both.summary["loglik"] >= hard.summary["loglik"] - 1e-9
+    exact = optimo.OPTIMo(both.params, optimo.HistogramBackend(100)).filter(train).loglik
+    assert both.summary["loglik"] == pytest.approx(exact, rel=1e-9)
+
+
 def test_pooled_fit_and_map_prior(sampled_user):
     _, train, test = sampled_user
     pooled = optimo.fit([train, test], restarts=1, seed=1, coarse_bins=None, bins=100,
