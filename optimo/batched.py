@@ -386,7 +386,9 @@ class _Pass:
                 tots[k] = tot
                 np.divide(pred, tot[:, None], out=alphas[k + 1])
             log_steps = top + self.kc_scale + f_scale[:, None] + np.log(tots)
-        bounds = f_scale[:, None] + self._cut_bound(alphas[:-1])
+        # at most tail of each source's mass, times factors of at most 1 (feedback: its scale)
+        bounds = np.full((K, R), -np.inf if self.tail == 0 else math.log(self.tail))
+        bounds += f_scale[:, None]
         # a step whose evidence had no mass left (impossible, or underflow inside the scaled
         # product) cannot be used at all
         ok = np.isfinite(log_steps).all(axis=0)
@@ -403,10 +405,17 @@ class _Pass:
         # which is large exactly when later evidence favours the states that were lost. The
         # first-order relative error of the likelihood is the sum of the shares over steps.
         lost_underflow = math.log(B * D) - 708.4 - np.log(tots)
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            share = (np.exp(bounds - log_steps) + np.exp(lost_underflow)) * tots / norms
-            ok &= np.all((norms > 0) & np.isfinite(norms), axis=0)
-            ok &= np.nan_to_num(share, nan=np.inf).sum(axis=0) <= _MAX_REL_ERROR
+
+        def certified(bounds):
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+                share = (np.exp(bounds - log_steps) + np.exp(lost_underflow)) * tots / norms
+                return np.nan_to_num(share, nan=np.inf).sum(axis=0) <= _MAX_REL_ERROR
+
+        good = certified(bounds)              # the plain bound usually suffices
+        if not good[ok].all():                # else the factors beyond the band's edges
+            good = certified(f_scale[:, None] + self._cut_bound(alphas[:-1]))
+        with np.errstate(invalid="ignore"):
+            ok &= good & np.all((norms > 0) & np.isfinite(norms), axis=0)
         ok &= np.isfinite(grad).all(axis=1)
         return loglik, np.where(ok[:, None], grad, 0.0), ok
 
