@@ -520,13 +520,13 @@ class _Pass:
         # Every state keeps its beta, even one the filter has lost (alpha = 0 through the band
         # or underflow): if later evidence favours it enough to matter, the relevant states'
         # betas fall out of range, E_filter[beta] collapses, and the pass is refused (run()).
-        beta = np.ones((R, B))
+        beta = bp[:, pad:pad + B]            # the recursion lives inside the padded row
+        beta[:] = 1.0
         kc = self.kc[:, None, :, :, None]
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             for k in range(K - 1, -1, -1):
                 if k in seq.feedback:
                     beta *= seq.feedback[k][0]
-                bp[:, pad:pad + B] = beta
                 table, slope, _ = self._step_table(k)
                 parts = both if slope is not None else both[:1]
                 np.multiply(table, windows, out=both[0])
@@ -544,7 +544,7 @@ class _Pass:
                 lb = np.log(s)
                 lb += self.src[k]
                 lb -= lb.max(axis=1)[:, None]
-                beta = np.exp(lb)
+                np.exp(lb, out=beta)
         ok = np.all((norms > 0) & np.isfinite(norms), axis=0)   # only keeps the rest finite
         with np.errstate(invalid="ignore"):   # rows refused above may hold NaN
             pair = pair[:, :, :, 0] * self.kc[:, None]                 # (K, 2, R, D)
