@@ -47,6 +47,8 @@ def lockstep(searches: Sequence[Callable[[Callable[[Any], Any]], Any]],
     def requester(slot: _Slot):
         def request(point):
             with cond:
+                if failure:                   # the run is being unwound
+                    raise _Aborted
                 slot.point, slot.waiting = point, True
                 cond.notify_all()
                 cond.wait_for(lambda: slot.answered)
@@ -94,7 +96,15 @@ def lockstep(searches: Sequence[Callable[[Callable[[Any], Any]], Any]],
                 cond.notify_all()
             if failure:
                 break
+    except BaseException as exc:  # noqa: BLE001 (an interrupt while waiting: unwind the searches)
+        failure.append(exc)
     finally:
+        if failure:                # release every search still waiting for a reply
+            with cond:
+                for slot in slots:
+                    if slot.waiting:
+                        slot.waiting, slot.answered = False, True
+                cond.notify_all()
         for t in threads:
             t.join()
     if failure:

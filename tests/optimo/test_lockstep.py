@@ -88,3 +88,21 @@ def test_wrong_number_of_replies_is_an_error():
 
 def test_searches_that_never_ask_return_at_once():
     assert lockstep([lambda request: 1, lambda request: 2], lambda i, p: []) == [1, 2]
+
+
+def test_an_interrupt_during_a_round_unwinds_the_searches():
+    # e.g. Ctrl-C: it is re-raised, and no search thread is left blocked behind
+    import threading
+
+    calls = []
+
+    def evaluate(indices, points):
+        calls.append(len(points))
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return [_rosenbrock(x) for x in points]
+
+    before = threading.active_count()
+    with pytest.raises(KeyboardInterrupt):
+        lockstep([_search(np.array([-1.0, 2.0])), _search(np.array([3.0, 0.0]))], evaluate)
+    assert threading.active_count() == before
