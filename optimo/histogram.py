@@ -28,12 +28,13 @@ scaled recursion would underflow.
 The window bound is certified against its own step only. Mass a window cut can matter later:
 evidence far more likely for the cut states than for the belief (seen with w_id = -61399,
 k_c = 5862 and a drift of 0.35 per window, a factor of about exp(300)) would then be scored
-against the wrong states. Such evidence makes some step improbable under the filtered belief,
-so a sequence with a step less likely than exp(-14) is run again with windows that keep all but
-1e-300 of the transition mass (about 37 sigma_t; a few times slower), the limit of what doubles
-can hold anyway: a state below exp(-745) of the belief is lost whatever the window, and evidence
-that later favours it by more than that (steps less likely than about exp(-160); seen only for
-parameter vectors at the far corners of BOUNDS) is beyond a filter of doubles.
+against the wrong states. So the forward pass keeps the sum of the certified cuts, and where
+that mass could hold more than 1e-12 of a step's likelihood (were the step's evidence to favour
+it fully), the sequence is run again with windows that keep all but 1e-300 of the transition
+mass (about 37 sigma_t; a few times slower). That is the limit of what doubles can hold anyway:
+a state below exp(-745) of the belief is lost whatever the window, and evidence that later
+favours it by more than that (steps less likely than about exp(-160); seen only for parameter
+vectors at the far corners of BOUNDS) is beyond a filter of doubles.
 """
 
 from __future__ import annotations
@@ -47,10 +48,11 @@ from .beliefs import Belief, BeliefResult, ImpossibleEvidenceError, Prediction, 
 from .dbn import Network
 
 _UNDERFLOW = 1e-280
-#: A step whose evidence is less likely than exp(_SURPRISE) under the filtered belief may owe
-#: its likelihood to states the windows cut at earlier steps (each cut is certified only
-#: against its own step); such a sequence is run again with windows of tail _WIDE_TAIL.
-_SURPRISE = -14.0
+#: Each window cut is certified against its own step only; mass cut earlier (at most the sum of
+#: those shares) can decide a later step whose evidence is improbable under the belief. A
+#: sequence where that mass could exceed _RISK of some step's likelihood is run again with
+#: windows of tail _WIDE_TAIL.
+_RISK = 1e-12
 _WIDE_TAIL = 1e-300
 
 
@@ -95,14 +97,14 @@ class HistogramBackend:
         return Belief(self.centres, prior.histogram(self.bins), "histogram", prior.p)
 
     def widest(self) -> HistogramBackend:
-        """This backend with the widest windows, those used for surprising evidence."""
+        """This backend with the widest windows, those used when cut mass could matter."""
         if self.tail <= _WIDE_TAIL:
             return self
         return HistogramBackend(self.bins, tail=_WIDE_TAIL, table_budget=self.table_budget)
 
     def _widened(self, run: _Run) -> HistogramBackend | None:
-        """The backend to run again with, if ``run`` met surprising evidence (see _SURPRISE)."""
-        if run.least_step >= _SURPRISE or self.tail <= _WIDE_TAIL:
+        """The backend to run again with, if cut mass could matter in ``run`` (see _RISK)."""
+        if run.risk <= math.log(_RISK) or self.tail <= _WIDE_TAIL:
             return None
         return self.widest()
 
@@ -340,14 +342,14 @@ class _Run:
         bound = np.where(decays, edge / (1.0 - np.minimum(ratio, 0.5)), 0.0).sum(axis=0)
         return bound, (open_ & (ratio > 0.5)).any(axis=0)
 
-    def _window_too_narrow(self, edge, alpha: np.ndarray, tot: float) -> bool:
-        """True if the window may have cut more than 1e-18 of this step's mass."""
+    def _window_cut(self, edge, alpha: np.ndarray, tot: float) -> float:
+        """Upper bound on the share of this step's mass its windows cut (inf: none holds)."""
         if edge is None:
-            return False
+            return 0.0
         bound, outward = edge
         if outward.size and alpha[outward].max() > 1e-300:
-            return True
-        return float(alpha @ bound) > 1e-18 * tot
+            return math.inf
+        return float(alpha @ bound) / tot
 
     def _impossible(self, step: int) -> None:
         seen = {o.name: float(o.values[step]) for o in self.net.observations
@@ -385,7 +387,10 @@ class _Run:
         alphas = np.empty((K + 1, B))
         alphas[0] = alpha = self.alpha0
         loglik = 0.0
-        self.least_step = math.inf           # the smallest log-likelihood of one step
+        # log of the largest share of a step's likelihood that mass cut at earlier steps could
+        # hold (see _RISK)
+        self.risk = -math.inf
+        cut_so_far = 0.0
         self.fallback: set[int] = set()
         if target is not None:
             probs = np.empty((K, target.outcomes.size))
@@ -398,7 +403,9 @@ class _Run:
                 w = alpha[:, None] * m
                 pred = np.bincount(dest, weights=w.reshape(-1), minlength=B)
                 tot = pred.sum()
-                if tot > _UNDERFLOW and self._window_too_narrow(edge, alpha, tot):
+                cut = self._window_cut(edge, alpha, tot) if tot > _UNDERFLOW else 0.0
+                if cut > 1e-18:
+                    cut = 0.0
                     self.dense_steps.add(k)
                     m, dest, scale, _ = self._table(k)
                     w = alpha[:, None] * m
@@ -410,7 +417,11 @@ class _Run:
                     tot = pred.sum()
                 step = scale + math.log(tot)
                 loglik += step
-                self.least_step = min(self.least_step, step)
+                # mass cut so far, were this step's evidence to favour it as much as possible
+                # over the belief (its likelihood is then at most 1 against exp(step))
+                if cut_so_far > 0:
+                    self.risk = max(self.risk, math.log(cut_so_far) - step)
+                cut_so_far += cut
                 alpha = pred / tot
                 alphas[k + 1] = alpha
                 if target is not None:
