@@ -37,13 +37,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 from numpy.lib.stride_tricks import as_strided, sliding_window_view
 from scipy.special import expit
 
 from .beliefs import Belief
-from .cpds import Critique, Feedback
+from .cpds import Critique, Feedback, intervention_logit, mean_shift
 from .evidence import Evidence
 from .numerics import log_normal_mass, log_sigmoid, phi_over_mass
 from .params import PERSONAL, Params
@@ -101,7 +102,6 @@ class BatchedLikelihood:
         self.sigma_t, self.sigma_f = float(sigma_t), float(sigma_f)
         self.tails = tuple(float(t) for t in tails)
         self.centres = (np.arange(B) + 0.5) / B
-        self.prior = prior
         alpha0 = np.full(B, 1.0 / B) if prior is None else prior.histogram(B)
         p_prev0 = None if prior is None else prior.p
         self.seqs = [self._structure(s, alpha0, p_prev0) for s in seqs]
@@ -189,8 +189,7 @@ def _band(seq: _Sequence, thetas: np.ndarray, bins: int, reach: float):
     its shift), and the bins between the source and the nearest end of [0, 1], where the mass
     piles up when the mean leaves [0, 1].
     """
-    p, prev = seq.inputs[:, 0][None, :], seq.inputs[:, 1][None, :]
-    shift = thetas[:, 0:1] + thetas[:, 1:2] * p + thetas[:, 2:3] * (p - prev)       # (R, G)
+    shift = mean_shift(_weights(thetas, 1), seq.inputs[:, 0], seq.inputs[:, 1])   # (R, G)
     sb = shift * bins
     lo = np.floor(np.minimum(sb.min(axis=1), 0.0) - 0.5 - reach).astype(int)
     hi = np.ceil(np.maximum(sb.max(axis=1), 0.0) + 0.5 + reach).astype(int)
@@ -255,8 +254,7 @@ class _Pass:
         for code in present[present < 4].tolist():
             i, e = divmod(code, 2)
             sign = 1.0 if i == 1 else -1.0
-            x = sign * (th[:, 3, None, None] + th[:, 4, None, None] * t[None]
-                        + th[:, 5, None, None] * self.dt[None, None, :] + th[:, 6, None, None] * e)
+            x = sign * intervention_logit(_weights(th, 2), t, self.dt, e)
             self.log_table[:, code] = np.where(self.outside, -np.inf, log_sigmoid(x))
             # d log S(x) / d(logit) = sign S(-x)
             self.slope_ratio[:, code] = sign * expit(-x)
@@ -284,9 +282,8 @@ class _Pass:
         seq, th = self.seq, self.theta
         R = th.shape[0]
         log_crit = np.zeros((R, 4, self.D))          # index 3 = no critique
-        for r, (o, k, bc) in enumerate(th[:, 7:10]):
-            log_crit[r, :3] = Critique(np.zeros(0), Params(o_c=o, k_c=k, b_c=bc)).log_probs(
-                self.dt)
+        for r in range(R):
+            log_crit[r, :3] = _critique(th[r]).log_probs(self.dt)
         crit = np.where(seq.critique >= 0, seq.critique, 3)
         logkc = log_kernel[:, seq.config] + log_crit[:, crit]           # (R, K, D)
         top = logkc.max(axis=2)
@@ -447,16 +444,16 @@ class _Pass:
             if code < 0:
                 return np.zeros((2, R, B)) + none, np.zeros((2, R, B)) + none
             sign = 1.0 if code // 2 else -1.0
-            at = [log_sigmoid(sign * (th[:, 3, None] + th[:, 4, None] * (lik.centres + dd / B)
-                                      + th[:, 5, None] * dd / B + th[:, 6, None] * (code % 2)))
+            w = _weights(th, 1)
+            at = [log_sigmoid(sign * intervention_logit(w, lik.centres + dd / B, dd / B, code % 2))
                   for side in sides for dd in side]
             edge = np.stack([at[0], at[2]]) + none
             return edge, np.maximum(edge, np.stack([at[1], at[3]]) + none)
 
         crit_edge, crit_sup = np.zeros((4, 2, R)), np.zeros((4, 2, R))   # index 3 = none
         ends = np.array([self.lo - 1, 1 - B, self.lo + self.D, B - 1]) / B
-        for r, (o, k, bc) in enumerate(th[:, 7:10]):
-            lp = np.stack(Critique(np.zeros(0), Params(o_c=o, k_c=k, b_c=bc)).log_probs(ends))
+        for r in range(R):
+            lp = np.stack(_critique(th[r]).log_probs(ends))
             crit_edge[:3, :, r] = lp[:, [0, 2]]
             crit_sup[:3, :, r] = np.maximum(lp[:, [0, 2]], lp[:, [1, 3]])
 
@@ -582,11 +579,23 @@ class _Pass:
             np.add.at(w, crit[crit >= 0], slot[crit >= 0])
             dt = np.tile(self.dt, 3)
             c = np.repeat([-1.0, 0.0, 1.0], self.D)
-            for r, (o, k, bc) in enumerate(self.theta[:, 7:10]):
-                cpd = Critique(np.zeros(0), Params(o_c=o, k_c=k, b_c=bc))
+            for r in range(R):
                 with np.errstate(invalid="ignore", over="ignore"):   # NaN rows are refused
-                    grad[r, 7:10] = cpd.log_prob_gradient(dt, c) @ w[:, r].reshape(-1)
+                    grad[r, 7:10] = (_critique(self.theta[r]).log_prob_gradient(dt, c)
+                                     @ w[:, r].reshape(-1))
         return grad
+
+
+def _weights(thetas: np.ndarray, extra_dims: int) -> SimpleNamespace:
+    """Θ of every restart as attributes named as in Params, each an array (R, 1, ..., 1) with
+    ``extra_dims`` trailing axes, so that the CPD formulas broadcast over the restarts."""
+    shape = (-1,) + (1,) * extra_dims
+    return SimpleNamespace(**{n: thetas[:, i].reshape(shape) for i, n in enumerate(PERSONAL)})
+
+
+def _critique(theta: np.ndarray) -> Critique:
+    """Eq 5.3 for one restart's Θ (a vector in PERSONAL order)."""
+    return Critique(np.zeros(0), Params().with_vector(theta))
 
 
 def _row_scaled(log_table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -43,8 +43,17 @@ def propagation_shift(params: Params, p: np.ndarray, p_prev0: float | None = Non
 
 
 def mean_shift(params: Params, p: np.ndarray, p_prev: np.ndarray) -> np.ndarray:
-    """w_tb + w_tp p_k + w_td (p_k - p_{k-1}) for given performances (eq 5.1)."""
+    """w_tb + w_tp p_k + w_td (p_k - p_{k-1}) for given performances (eq 5.1).
+
+    ``params`` may be anything with the weights as attributes, arrays included (the batched
+    likelihood passes one column per restart).
+    """
     return params.w_tb + params.w_tp * p + params.w_td * (p - p_prev)
+
+
+def intervention_logit(params: Params, t, dt, e) -> np.ndarray:
+    """w_ib + w_it t_k + w_id Δt_k + w_ie e_k, the logit of eq 5.2 (``params`` as above)."""
+    return params.w_ib + params.w_it * t + params.w_id * dt + params.w_ie * e
 
 
 class TrustPropagation:
@@ -153,15 +162,14 @@ class Intervention:
     def __init__(self, values: np.ndarray, external: np.ndarray, params: Params) -> None:
         self.values = np.asarray(values, dtype=float)
         self.external = np.asarray(external, dtype=float)
-        self.w = (params.w_ib, params.w_it, params.w_id, params.w_ie)
+        self.params = params
 
     def inputs(self):
         return self.external[:, None]
 
     def logit(self, t, t_prev, k):
-        w_ib, w_it, w_id, w_ie = self.w
         t = np.asarray(t)
-        return w_ib + w_it * t + w_id * (t - t_prev) + w_ie * self.external[k]
+        return intervention_logit(self.params, t, t - t_prev, self.external[k])
 
     def log_factor(self, value, t, t_prev, k):
         x = self.logit(t, t_prev, k)

@@ -45,7 +45,7 @@ from scipy import optimize
 from scipy.special import expit
 
 from .batched import BatchedLikelihood
-from .cpds import Critique, build_network, mean_shift
+from .cpds import Critique, build_network, intervention_logit, mean_shift
 from .evidence import Evidence
 from .histogram import HistogramBackend
 from .lockstep import lockstep
@@ -296,9 +296,9 @@ def _climb(seqs, runs: Sequence[Restart], bins: int, max_iter: int, prior_sd, pr
                                                  prior)
             except ValueError:   # evidence impossible under these parameters
                 ll[n], grad[n] = -math.inf, 0.0
-        penalty = np.array([_penalty(PERSONAL, t, prior_sd)[0] for t in thetas])
-        ll = ll - penalty
-        grad = grad - np.stack([_penalty(PERSONAL, t, prior_sd)[1] for t in thetas])
+        penalties = [_penalty(PERSONAL, t, prior_sd) for t in thetas]
+        ll = ll - np.array([value for value, _ in penalties])
+        grad = grad - np.stack([slope for _, slope in penalties])
         for n, r in enumerate(live):
             best[r] = max(best[r], ll[n])
         replies = []
@@ -563,7 +563,7 @@ def loglik_gradient(seqs: Sequence[Evidence], params: Params, backend: Histogram
             t, dt = centres[rest // span], (rest % span - (B - 1)) / B
             sign = np.where(ie // 2 == 1, 1.0, -1.0)
             e = (ie % 2).astype(float)
-            z = params.w_ib + params.w_it * t + params.w_id * dt + params.w_ie * e
+            z = intervention_logit(params, t, dt, e)
             coef = agg[idx] * sign * expit(-sign * z)
             grad[3:7] += np.stack([np.ones(idx.size), t, dt, e]) @ coef
         # eq 5.3 depends on the pair through (c, d)
