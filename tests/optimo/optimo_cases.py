@@ -18,3 +18,15 @@ def random_evidence(rng: np.random.Generator, k: int, p_levels: int = 10, pc: fl
     return optimo.Evidence.from_arrays(p, i, e, c, f)
 
 
+def contradictory_evidence(k: int, feedback_every: int) -> optimo.Evidence:
+    """A flawless agent, constant interventions, alternating critiques and feedback that
+    swings between 0 and 1: evidence that contradicts itself."""
+    f = np.full(k, np.nan)
+    f[::feedback_every] = np.where(np.arange(len(f[::feedback_every])) % 2, 0.0, 1.0)
+    c = np.where(np.arange(k) % 2, 1.0, -1.0)
+    return optimo.Evidence.from_arrays(np.ones(k), i=np.ones(k), e=np.zeros(k), c=c, f=f)
+
+
+#: Table 5-1's extreme weights, and harsher ones.
+EXTREME = (optimo.table_5_1(), optimo.table_5_1().replace(w_ib=1e4, w_it=-1e4, k_c=1e5))
+

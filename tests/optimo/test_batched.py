@@ -168,17 +168,18 @@ def test_any_parameters_inside_the_bounds_agree_or_are_refused(seed):
 
 def test_a_window_cut_that_later_evidence_favours():
     # Found by the test above: with these extreme parameters windows certified step by step
-    # drop mass that the next step favours by about exp(300). The batched engine refuses or
-    # agrees with the full-grid log-space recursion; the histogram backend sees the improbable
-    # step, reruns with its widest windows and agrees too, and so does the online estimator.
+    # drop mass that the next step favours by about exp(300). The batched engine's first band
+    # is refused for it, a wider one certified and right; the histogram backend sees the risk,
+    # reruns with its widest windows and agrees too, and so does the online estimator.
     rng = np.random.default_rng(0)
     ev = random_evidence(rng, 20, pc=0.4)
     params = MODERATE.with_vector(np.array([
         0.0647, 0.0003, -0.2878, -0.1112, -0.2743, -61398.9434, -160.5201, 0.0, 5862.4863,
         0.0063]))
     truth = _log_space_loglik(params, ev, 40)
+    assert not BatchedLikelihood([ev], 40, tails=(1e-30,))(params.vector()[None])[2][0]
     ll, _, ok = BatchedLikelihood([ev], 40)(params.vector()[None])
-    assert not ok[0] or ll[0] == pytest.approx(truth, rel=1e-10)
+    assert ok[0] and ll[0] == pytest.approx(truth, rel=1e-10)
     model = optimo.OPTIMo(params, optimo.HistogramBackend(40))
     batch = model.filter(ev)
     assert batch.loglik == pytest.approx(truth, rel=1e-10)

@@ -9,7 +9,7 @@ import pytest
 
 import optimo
 
-from optimo_cases import MODERATE, random_evidence
+from optimo_cases import EXTREME, MODERATE, contradictory_evidence, random_evidence
 
 
 def test_filter_ignores_future_steps():
@@ -108,12 +108,8 @@ def test_load_rejects_bad_files(tmp_path, mutate, message):
 def test_extreme_parameters_and_contradictory_evidence_stay_finite():
     """Table 5-1's extreme weights, a flawless agent, constant interventions and critiques and
     feedback that contradict each other, over a long sequence."""
-    K = 3000
-    f = np.full(K, np.nan)
-    f[::50] = np.where(np.arange(K // 50) % 2, 0.0, 1.0)
-    c = np.where(np.arange(K) % 2, 1.0, -1.0)
-    ev = optimo.Evidence.from_arrays(np.ones(K), i=np.ones(K), e=np.zeros(K), c=c, f=f)
-    for params in (optimo.table_5_1(), optimo.table_5_1().replace(w_ib=1e4, w_it=-1e4, k_c=1e5)):
+    ev = contradictory_evidence(3000, feedback_every=50)
+    for params in EXTREME:
         model = optimo.OPTIMo(params)
         for result in (model.filter(ev), model.smooth(ev)):
             assert np.isfinite(result.probs).all() and np.isfinite(result.loglik)

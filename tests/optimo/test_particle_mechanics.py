@@ -11,6 +11,8 @@ from scipy import stats
 import optimo
 from optimo.particle import SCHEMES, ParticleBackend, resample
 
+from optimo_cases import EXTREME, contradictory_evidence
+
 PARAMS = optimo.Params(w_tb=-0.004, w_tp=0.01, w_td=0.005, w_ib=3.0, w_it=-6.0, w_id=-60.0,
                        w_ie=1.5, o_c=0.002, k_c=300.0, b_c=0.02)
 
@@ -228,12 +230,8 @@ def test_impossible_evidence_raises_naming_the_step():
 
 
 def test_extreme_parameters_and_contradictory_evidence_stay_finite():
-    K = 200
-    f = np.full(K, np.nan)
-    f[::25] = np.where(np.arange(K // 25) % 2, 0.0, 1.0)
-    c = np.where(np.arange(K) % 2, 1.0, -1.0)
-    ev = optimo.Evidence.from_arrays(np.ones(K), i=np.ones(K), e=np.zeros(K), c=c, f=f)
-    for params in (optimo.table_5_1(), optimo.table_5_1().replace(w_ib=1e4, w_it=-1e4, k_c=1e5)):
+    ev = contradictory_evidence(200, feedback_every=25)
+    for params in EXTREME:
         model = optimo.OPTIMo(params, backend=ParticleBackend(500, seed=3,
                                                               smoother_trajectories=40))
         for result in (model.filter(ev), model.smooth(ev)):
