@@ -49,6 +49,17 @@ def numeric_column(df: pd.DataFrame, col: Hashable, role: str = "column",
     return values
 
 
+def once_per_subject(df: pd.DataFrame, subject: Hashable, factor: Hashable, noun: str,
+                     advice: str) -> None:
+    """Raise unless every (subject, factor level) pair has at most one row; the message names
+    the first repeated pair, calls the level a ``noun`` and ends with ``advice``."""
+    dup = df.duplicated([subject, factor], keep=False)
+    if dup.any():
+        row = df.index[np.flatnonzero(dup.to_numpy())[0]]
+        raise ValueError(f"subject {lab(df.at[row, subject])} has {noun} "
+                         f"{lab(df.at[row, factor])} more than once (row {lab(row)}); {advice}")
+
+
 @dataclass(frozen=True)
 class Blocks:
     """A validated block design.

@@ -32,7 +32,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from ._blocks import InputTypeError, check_alpha, lab, numeric_column
+from ._blocks import InputTypeError, check_alpha, lab, numeric_column, once_per_subject
 
 __all__ = [
     "PearsonResult",
@@ -81,12 +81,8 @@ def _balanced_wide(df: pd.DataFrame, subject: str, within: str, dv: str) -> pd.D
     _check_labels(df, subject)
     _check_labels(df, within)
     _check_numeric_column(df, dv)
-    dup = df.duplicated([subject, within], keep=False)
-    if dup.any():
-        row = df.index[np.flatnonzero(dup.to_numpy())[0]]
-        raise ValueError(f"subject {lab(df.at[row, subject])} has level "
-                         f"{lab(df.at[row, within])} of {lab(within)} more than once (row "
-                         f"{lab(row)}); aggregate repeated measurements first")
+    once_per_subject(df, subject, within, f"level of {lab(within)}",
+                     "aggregate repeated measurements first")
     levels = list(pd.unique(df[within]))
     subjects = list(pd.unique(df[subject]))
     if len(levels) < 2:

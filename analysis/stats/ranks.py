@@ -22,7 +22,14 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from ._blocks import InputTypeError, check_better, lab, numeric_column, rank_rows
+from ._blocks import (
+    InputTypeError,
+    check_better,
+    lab,
+    numeric_column,
+    once_per_subject,
+    rank_rows,
+)
 
 __all__ = ["RankTable", "rank_table"]
 
@@ -138,12 +145,8 @@ def rank_table(df: pd.DataFrame, subject: str, treatment: str,
     if len(treatments) < 2:
         raise ValueError(f"need at least two treatments to rank, column {lab(treatment)} has only "
                          f"{treatments}")
-    dup = df.duplicated([subject, treatment], keep=False)
-    if dup.any():
-        row = df.index[np.flatnonzero(dup.to_numpy())[0]]
-        raise ValueError(f"subject {lab(df.at[row, subject])} has treatment "
-                         f"{lab(df.at[row, treatment])} more than once (row {lab(row)}); give "
-                         f"one row per (subject, treatment)")
+    once_per_subject(df, subject, treatment, "treatment",
+                     "give one row per (subject, treatment)")
     counts = df.groupby(subject, sort=False)[treatment].nunique()
     short = counts[counts < len(treatments)]
     if len(short):
