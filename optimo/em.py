@@ -236,7 +236,7 @@ def _em(seqs, params, backend, max_iter, tol_theta, tol_loglik, prior_sd, prior)
             sm = model.smooth(s, prior=prior)
             paths.append(np.concatenate([[sm.initial.mean], sm.mean]))
             ll += sm.loglik
-        ll -= _log_prior_penalty(params, prior_sd)
+        ll -= _penalty(PERSONAL, params.vector(), prior_sd)[0]
         history.append(ll)
         if ll > best_ll:
             best_params, best_ll = params, ll
@@ -249,10 +249,6 @@ def _em(seqs, params, backend, max_iter, tol_theta, tol_loglik, prior_sd, prior)
             converged = True
             break
     return Restart(best_params, best_ll, it, converged, tuple(history))
-
-
-def _log_prior_penalty(params: Params, prior_sd: dict[str, float]) -> float:
-    return float(sum(0.5 * (getattr(params, n) / sd) ** 2 for n, sd in prior_sd.items()))
 
 
 #: Parameters ascended on a log scale (their useful values span several decades).
@@ -506,7 +502,7 @@ def _fit_critique(dt, c, params, prior_sd):
 
 
 def loglik_gradient(seqs: Sequence[Evidence], params: Params, backend: HistogramBackend,
-                    prior=None, with_paths: bool = False):
+                    prior=None) -> tuple[float, np.ndarray]:
     """Observed-data log-likelihood and its gradient with respect to Θ (in PERSONAL order).
 
     By Fisher's identity the gradient of log P(evidence | Θ) equals the expected gradient of
@@ -514,15 +510,13 @@ def loglik_gradient(seqs: Sequence[Evidence], params: Params, backend: Histogram
     which the histogram backend's forward-backward pass provides. Pair posteriors are summed
     over pairs that share every quantity a factor depends on before any factor is evaluated.
     """
-    total, grad, paths = 0.0, np.zeros(len(PERSONAL)), []
+    total, grad = 0.0, np.zeros(len(PERSONAL))
     centres, B = backend.centres, backend.bins
     span = 2 * B - 1                      # bin differences d = b - j lie in [-(B-1), B-1]
     for s in seqs:
         net = build_network(params, s, None if prior is None else prior.p)
         res, (k, j, b, w) = backend.pair_posteriors(net, prior)
         total += res.loglik
-        if with_paths:
-            paths.append(np.concatenate([[res.initial.mean], res.mean]))
         d = b - j + (B - 1)
         # eq 5.1, differentiated in the mean mu = c_j + shift: the bin mass depends on the pair
         # through (shift, d), the normaliser through (shift, j)
@@ -574,4 +568,4 @@ def loglik_gradient(seqs: Sequence[Evidence], params: Params, backend: Histogram
             idx = np.flatnonzero(agg)
             grad[7:10] += Critique(s.c, params).log_prob_gradient(
                 (idx % span - (B - 1)) / B, (idx // span - 1).astype(float)) @ agg[idx]
-    return (total, grad, paths) if with_paths else (total, grad)
+    return total, grad
