@@ -8,7 +8,14 @@ import numpy as np
 
 
 class ImpossibleEvidenceError(ValueError):
-    """The evidence has zero probability under the model (every trust hypothesis excluded)."""
+    """The evidence has zero probability under the model (every trust hypothesis excluded).
+
+    ``step`` is the index of the first step whose evidence is impossible (None if unknown).
+    """
+
+    def __init__(self, message: str, step: int | None = None) -> None:
+        super().__init__(message)
+        self.step = step
 
 
 @dataclass(frozen=True, eq=False)

@@ -356,7 +356,7 @@ class _Run:
                 if not np.isnan(o.values[step])}
         raise ImpossibleEvidenceError(
             f"step {step}: the evidence {seen} has zero probability for every trust value "
-            "under these parameters")
+            "under these parameters", step)
 
     def _log_table(self, k: int) -> np.ndarray:
         """log of step k's pairwise factor, on its window or on the full grid if flagged."""

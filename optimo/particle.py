@@ -355,7 +355,7 @@ class ParticleBackend:
                 if not np.isnan(o.values[k])}
         raise ImpossibleEvidenceError(
             f"step {k}: the evidence {seen} has zero probability for every trust particle "
-            "under these parameters")
+            "under these parameters", k)
 
     def _forward(self, net: Network, prior: Belief | None, base: int,
                  target=None) -> _Forward:
