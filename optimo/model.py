@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -195,43 +194,7 @@ def _jsonable(x):
     raise TypeError(f"cannot store {type(x).__name__} in a model file")
 
 
-class OnlineEstimator:
-    """Live trust inference, one W-second window at a time.
-
-    ``update`` runs exactly the batch filter's step on the new window, so a sequence of updates
-    equals ``model.filter`` on the same windows step for step. With the histogram backend the
-    updates use its widest windows: a batch filter that meets surprising evidence reruns the
-    whole sequence with them (see :class:`~optimo.HistogramBackend`), which a live estimator
-    cannot do after the fact.
-    """
-
-    def __init__(self, model: OPTIMo, prior: Belief | None = None) -> None:
-        self.model = model
-        if isinstance(model.backend, HistogramBackend):
-            model = OPTIMo(model.params, model.backend.widest(), model.window_s)
-        self._stepper = model
-        self.belief = model.backend.prior(as_belief(prior))
-        self.steps = 0
-        self.loglik = 0.0
-
-    def update(self, p: float, i: float, e: float = 0.0, c: float = math.nan,
-               f: float = math.nan) -> tuple[float, float]:
-        """Consume one window (eq 5.6); return the filtered mean and standard deviation."""
-        ev = Evidence.from_arrays([p], i=[i], e=[e], c=[c], f=[f],
-                                  start=[self.steps * (self.model.window_s or 1.0)])
-        result = self._stepper.filter(ev, prior=self.belief)
-        self.belief = result.last
-        self.steps += 1
-        self.loglik += result.loglik
-        return float(result.mean[0]), float(result.std[0])
-
-    @property
-    def mean(self) -> float:
-        return self.belief.mean
-
-    @property
-    def std(self) -> float:
-        return self.belief.std
-
+# the online estimator lives in its own module; re-exported here for existing imports
+from .online import OnlineEstimator  # noqa: E402
 
 __all__ = ["OPTIMo", "OnlineEstimator", "FEEDBACK_GRID"]
