@@ -34,6 +34,10 @@ Generation of one user, in order:
    position) inside each window with i_k = 1; the critique on the prompt's frame (the first frame
    at or after the prompt time); the feedback on the session's last frame.
 
+Steps 1-2 (and the prompt times of step 5) do not involve the supervisor; they are
+:class:`SessionProtocol` and :func:`protocol_frames`, which :mod:`datasets.reputation` reuses for
+supervisors whose trust follows another process.
+
 The returned :class:`SyntheticUser` holds the frames, ``evidence = windows(frames, W)`` (checked
 against the sampled i, c, f) and the true trust t_0..t_K.
 """
@@ -44,6 +48,7 @@ import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -53,6 +58,9 @@ from scipy.stats import truncnorm
 from optimo.cpds import Critique, Intervention, TrustPropagation, propagation_shift
 from optimo.evidence import FRAME_COLUMNS, Evidence, windows
 from optimo.params import BOUNDS, Params
+
+if TYPE_CHECKING:  # the reputation sampler imports this module
+    from .reputation import ReputationParams
 
 log = logging.getLogger(__name__)
 
@@ -72,8 +80,9 @@ class SyntheticUser:
         ``optimo.evidence.windows(frames, window_s)``: K steps.
     trust : ndarray, shape (K + 1,)
         True latent trust t_0 (before the first window) .. t_K (read-only).
-    params : Params
-        Generating parameters.
+    params : Params or ReputationParams
+        Generating parameters: Θ of eqs 5.1-5.4 from :func:`sample_user`, the supervisor of
+        :mod:`datasets.reputation` from its sampler.
     window_s : float
         Window length W used for sampling.
     user : object
@@ -85,7 +94,7 @@ class SyntheticUser:
     frames: pd.DataFrame
     evidence: Evidence
     trust: np.ndarray
-    params: Params
+    params: Params | ReputationParams
     window_s: float
     user: object
     session_fail: np.ndarray
@@ -145,7 +154,88 @@ def _check_positive(name: str, value: float) -> float:
     return value
 
 
-def _session_fail(rng: np.random.Generator, sessions: int, fail_frac, session_fail):
+@dataclass(frozen=True)
+class SessionProtocol:
+    """The study protocol of §4.3 as the synthetic samplers run it (validated, no randomness).
+
+    :func:`sample_user` and :func:`datasets.reputation.sample_reputation_user` share it, so their
+    sessions, agent failures, task switches and critique prompts come from the same machinery
+    (:func:`protocol_frames`); only the supervisor differs.
+
+    Attributes
+    ----------
+    sessions : int
+        Number of sessions S (labelled 0 .. S-1).
+    session_s : float
+        Length of each session in seconds.
+    fps : float
+        Frame rate; each session holds :attr:`n_frames` = round(session_s fps) frames.
+    fail_run_s : float
+        Mean length of one agent failure episode in seconds.
+    switch_rate : float
+        Task switches (external causes) per second; 0 disables them.
+    prompt_s : (lo, hi)
+        Range of the gaps between critique prompts in seconds.
+    answer_rate : float in [0, 1]
+        Probability that a prompt is answered.
+
+    Raises
+    ------
+    ValueError
+        Naming the first setting out of its range.
+    """
+
+    sessions: int = 10
+    session_s: float = 60.0
+    fps: float = 10.0
+    fail_run_s: float = 2.0
+    switch_rate: float = 1.0 / 20.0
+    prompt_s: tuple[float, float] = (5.0, 10.0)
+    answer_rate: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("session_s", "fps", "fail_run_s"):
+            object.__setattr__(self, name, _check_positive(name, getattr(self, name)))
+        sessions = self.sessions
+        if int(sessions) != sessions or sessions < 1:
+            raise ValueError(f"sessions must be a positive integer, got {sessions!r}")
+        object.__setattr__(self, "sessions", int(sessions))
+        if self.n_frames < 1:
+            raise ValueError(f"session_s * fps must give at least one frame, got "
+                             f"{self.session_s} * {self.fps}")
+        if not (math.isfinite(self.switch_rate) and self.switch_rate >= 0):
+            raise ValueError(f"switch_rate must be a finite number >= 0, got "
+                             f"{self.switch_rate!r}")
+        gap = (float(self.prompt_s[0]), float(self.prompt_s[1]))
+        if not (0 < gap[0] <= gap[1] and math.isfinite(gap[1])):
+            raise ValueError(f"prompt_s must be (lo, hi) with 0 < lo <= hi, got "
+                             f"{self.prompt_s!r}")
+        object.__setattr__(self, "prompt_s", gap)
+        if not 0.0 <= self.answer_rate <= 1.0:
+            raise ValueError(f"answer_rate must be in [0, 1], got {self.answer_rate!r}")
+
+    @property
+    def n_frames(self) -> int:
+        """Frames per session."""
+        return round(self.session_s * self.fps)
+
+    def check_window(self, window_s: float) -> float:
+        """``window_s`` as a float, checked to be positive and to hold at least one frame."""
+        window_s = _check_positive("window_s", window_s)
+        if window_s * self.fps < 1.0:
+            raise ValueError(f"window_s * fps must be >= 1 so every window holds a frame, got "
+                             f"{window_s} * {self.fps}")
+        return window_s
+
+
+def session_fail_fractions(rng: np.random.Generator, sessions: int,
+                           fail_frac: tuple[float, float],
+                           session_fail: Sequence[float] | None) -> np.ndarray:
+    """The long-run failing fraction q_s of each session's agent, shape (S,).
+
+    ``session_fail`` when given; otherwise one stratified draw per session from ``fail_frac``
+    (step 1 of the module docstring).
+    """
     if session_fail is not None:
         q = np.array(session_fail, dtype=float)  # a copy: it is frozen later
         if q.shape != (sessions,):
@@ -164,8 +254,8 @@ def _session_fail(rng: np.random.Generator, sessions: int, fail_frac, session_fa
     return q
 
 
-def _failure_chain(rng: np.random.Generator, n: int, q: float, fail_run_s: float,
-                   fps: float) -> np.ndarray:
+def failure_chain(rng: np.random.Generator, n: int, q: float, fail_run_s: float,
+                  fps: float) -> np.ndarray:
     """agent_ok (0/1 float) of n frames from the two-state chain with failing fraction q."""
     ok = np.ones(n)
     if q == 0.0:
@@ -187,7 +277,8 @@ def _failure_chain(rng: np.random.Generator, n: int, q: float, fail_run_s: float
     return ok
 
 
-def _prompt_frames(rng: np.random.Generator, n: int, fps: float, gap: tuple[float, float]):
+def prompt_frames(rng: np.random.Generator, n: int, fps: float,
+                  gap: tuple[float, float]) -> np.ndarray:
     """Frame indices of the critique prompts of one session (first frame at/after each prompt)."""
     lo, hi = gap
     out = []
@@ -198,6 +289,67 @@ def _prompt_frames(rng: np.random.Generator, n: int, fps: float, gap: tuple[floa
         if t > last:
             return np.array(out, dtype=np.int64)
         out.append(min(n - 1, math.ceil(t * fps)))
+
+
+def protocol_frames(rng: np.random.Generator, protocol: SessionProtocol, q: np.ndarray,
+                    user: object) -> tuple[pd.DataFrame, list[np.ndarray]]:
+    """The supervisor-free part of a frame log: steps 1-2 of the module docstring.
+
+    Parameters
+    ----------
+    rng : Generator
+        Source of the draws (per session: task switches, agent failures, prompts, in that order).
+    protocol : SessionProtocol
+    q : ndarray, shape (S,)
+        Failing fraction of each session (:func:`session_fail_fractions`).
+    user : object
+        Label written to the ``user`` column.
+
+    Returns
+    -------
+    frames : DataFrame
+        S * n_frames rows in the columns of :data:`optimo.evidence.FRAME_COLUMNS`, with
+        ``agent_ok`` and ``external`` drawn, ``intervening`` 0 and no critique or feedback.
+    prompts : list of S int arrays
+        Frame indices (within each session) of the critique prompts.
+    """
+    n_frames, fps = protocol.n_frames, protocol.fps
+    time = np.arange(n_frames) / fps
+    parts, prompts = [], []
+    for s in range(protocol.sessions):
+        ext = np.zeros(n_frames)
+        if protocol.switch_rate > 0:
+            n_switch = rng.poisson(protocol.switch_rate * n_frames / fps)
+            ext[np.floor(rng.uniform(0.0, n_frames / fps, n_switch) * fps).astype(np.int64)
+                .clip(0, n_frames - 1)] = 1.0
+        parts.append(pd.DataFrame({
+            "user": [user] * n_frames, "session": s, "time": time,
+            "agent_ok": failure_chain(rng, n_frames, float(q[s]), protocol.fail_run_s, fps),
+            "intervening": 0.0, "external": ext, "critique": np.nan, "feedback": np.nan,
+        }))
+        prompts.append(prompt_frames(rng, n_frames, fps, protocol.prompt_s))
+    return pd.concat(parts, ignore_index=True)[list(FRAME_COLUMNS)], prompts
+
+
+def window_steps(frames: pd.DataFrame, window_s: float,
+                 protocol: SessionProtocol) -> tuple[Evidence, np.ndarray]:
+    """``windows(frames, window_s)`` and the step index of every frame (the same arithmetic).
+
+    Returns
+    -------
+    evidence : Evidence
+        K steps, ``K = S * (steps per session)``.
+    step : int ndarray, shape (S * n_frames,)
+        The window each frame falls in, non-decreasing.
+    """
+    evidence = windows(frames, window_s)
+    time = np.arange(protocol.n_frames) / protocol.fps
+    local = np.floor((time - time[0]) / window_s).astype(np.int64)
+    per_session = int(local[-1]) + 1
+    if len(evidence) != protocol.sessions * per_session:  # pragma: no cover - windowing change
+        raise RuntimeError("window count disagrees with optimo.evidence.windows")
+    step = (np.arange(protocol.sessions)[:, None] * per_session + local[None, :]).ravel()
+    return evidence, step
 
 
 def sample_user(params: Params, *, window_s: float = 3.0, sessions: int = 10,
@@ -246,58 +398,24 @@ def sample_user(params: Params, *, window_s: float = 3.0, sessions: int = 10,
     """
     if not isinstance(params, Params):
         raise TypeError(f"params must be an optimo.params.Params, got {type(params).__name__}")
-    window_s = _check_positive("window_s", window_s)
-    session_s = _check_positive("session_s", session_s)
-    fps = _check_positive("fps", fps)
-    fail_run_s = _check_positive("fail_run_s", fail_run_s)
-    if window_s * fps < 1.0:
-        raise ValueError(f"window_s * fps must be >= 1 so every window holds a frame, got "
-                         f"{window_s} * {fps}")
-    if int(sessions) != sessions or sessions < 1:
-        raise ValueError(f"sessions must be a positive integer, got {sessions!r}")
-    sessions = int(sessions)
-    n_frames = round(session_s * fps)
-    if n_frames < 1:
-        raise ValueError(f"session_s * fps must give at least one frame, got {session_s} * {fps}")
+    protocol = SessionProtocol(sessions=sessions, session_s=session_s, fps=fps,
+                               fail_run_s=fail_run_s, switch_rate=switch_rate,
+                               prompt_s=prompt_s, answer_rate=answer_rate)
+    window_s = protocol.check_window(window_s)
     if prior is not None and not (0.0 <= float(prior) <= 1.0):
         raise ValueError(f"prior must be None or a trust value in [0, 1], got {prior!r}")
-    if not (math.isfinite(switch_rate) and switch_rate >= 0):
-        raise ValueError(f"switch_rate must be a finite number >= 0, got {switch_rate!r}")
-    gap = (float(prompt_s[0]), float(prompt_s[1]))
-    if not (0 < gap[0] <= gap[1] and math.isfinite(gap[1])):
-        raise ValueError(f"prompt_s must be (lo, hi) with 0 < lo <= hi, got {prompt_s!r}")
-    if not 0.0 <= answer_rate <= 1.0:
-        raise ValueError(f"answer_rate must be in [0, 1], got {answer_rate!r}")
+    sessions, n_frames = protocol.sessions, protocol.n_frames
 
     rng = np.random.default_rng(seed)
-    q = _session_fail(rng, sessions, fail_frac, session_fail)
+    q = session_fail_fractions(rng, sessions, fail_frac, session_fail)
 
     # (a) frames, agent failures, external causes, prompt frames
-    idx = np.arange(n_frames)
-    time = idx / fps
-    parts, prompts = [], []
-    for s in range(sessions):
-        ext = np.zeros(n_frames)
-        if switch_rate > 0:
-            n_switch = rng.poisson(switch_rate * n_frames / fps)
-            ext[np.floor(rng.uniform(0.0, n_frames / fps, n_switch) * fps).astype(np.int64)
-                .clip(0, n_frames - 1)] = 1.0
-        parts.append(pd.DataFrame({
-            "user": [user] * n_frames, "session": s, "time": time,
-            "agent_ok": _failure_chain(rng, n_frames, float(q[s]), fail_run_s, fps),
-            "intervening": 0.0, "external": ext, "critique": np.nan, "feedback": np.nan,
-        }))
-        prompts.append(_prompt_frames(rng, n_frames, fps, gap))
-    frames = pd.concat(parts, ignore_index=True)[list(FRAME_COLUMNS)]
+    frames, prompts = protocol_frames(rng, protocol, q, user)
 
     # (b) windows as the model sees them; frame -> step map with the same arithmetic
-    ev0 = windows(frames, window_s)
+    ev0, step = window_steps(frames, window_s, protocol)
     n_steps = len(ev0)
-    local = np.floor((time - time[0]) / window_s).astype(np.int64)
-    per_session = int(local[-1]) + 1
-    if n_steps != sessions * per_session:  # pragma: no cover - would be a windowing change
-        raise RuntimeError("window count disagrees with optimo.evidence.windows")
-    step = (np.arange(sessions)[:, None] * per_session + local[None, :]).ravel()
+    per_session = n_steps // sessions
 
     # (c) latent trust and the supervisor's observations
     trust = np.empty(n_steps + 1)
@@ -320,7 +438,7 @@ def sample_user(params: Params, *, window_s: float = 3.0, sessions: int = 10,
         pf = prompts[s]
         if pf.size == 0:
             continue
-        answered = pf[rng.random(pf.size) < answer_rate]
+        answered = pf[rng.random(pf.size) < protocol.answer_rate]
         rows = s * n_frames + answered
         steps, first = np.unique(step[rows], return_index=True)
         c[steps] = c_all[steps]
