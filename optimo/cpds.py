@@ -109,18 +109,43 @@ class TrustPropagation:
                                    - scale[cfg][:, None])
         return out, scale
 
+    def log_bin_kernel(self, bins: int, d: np.ndarray,
+                       k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The two factors of :meth:`log_bin_mass`, which separates on B equal bins.
+
+        log P(t_k in bin j + d | t_{k-1} = centre of bin j) = log_g[:, d] - log_z[:, j]: the
+        untruncated mass of a bin depends on the source only through the bin difference d,
+        and the truncation normaliser only on the source j.
+
+        Parameters
+        ----------
+        bins : int
+            Number of bins B.
+        d : (D,) int array
+            Bin differences (destination minus source).
+        k : (n,) int array
+            Steps.
+
+        Returns
+        -------
+        log_g : (n, D) float array
+        log_z : (n, B) float array
+        """
+        s = self.shift[np.asarray(k).reshape(-1)][:, None]
+        d = np.asarray(d)
+        log_g = log_normal_mass(((d - 0.5) / bins - s) / self.sigma,
+                                ((d + 0.5) / bins - s) / self.sigma)
+        mu = (np.arange(bins) + 0.5)[None, :] / bins + s
+        log_z = log_normal_mass(-mu / self.sigma, (1.0 - mu) / self.sigma)
+        return log_g, log_z
+
     def _kernel(self, bins: int, dest: np.ndarray, k: np.ndarray):
         k = np.asarray(k).reshape(-1)
         w = dest.shape[2]
         # windows are contiguous: d = dest - j runs from rel = dest[..., 0] - j upwards
         rel = dest[:, :, 0] - np.arange(bins)[None, :]
         lo, hi = int(rel.min()), int(rel.max()) + w - 1
-        dd = np.arange(lo, hi + 1)
-        s = self.shift[k][:, None]
-        log_g = log_normal_mass(((dd - 0.5) / bins - s) / self.sigma,
-                                ((dd + 0.5) / bins - s) / self.sigma)            # (n, D)
-        mu = (np.arange(bins) + 0.5)[None, :] / bins + s                         # (n, B)
-        log_z = log_normal_mass(-mu / self.sigma, (1.0 - mu) / self.sigma)
+        log_g, log_z = self.log_bin_kernel(bins, np.arange(lo, hi + 1), k)
         # Rows whose window is not clipped at 0 or 1 all see the same differences, so their
         # numerators are one slice of log_g; only the clipped rows need a gather.
         off = rel[:, bins // 2]
