@@ -1,9 +1,10 @@
 """Figures of OPTIMo results: trust beliefs over time and parameter recovery.
 
-:func:`plot_beliefs` draws one user's beliefs as a heat map (time along x, trust along y, darker =
-more probable), the expected trust as a line, and the observed factors underneath: performance
-p_k, interventions i_k, critiques c_k and feedback f_k. Training steps show smoothed beliefs and
-test steps filtered ones, split by a vertical line, as in Fig. 5-4 a/b.
+:func:`plot_beliefs` draws one user's beliefs as a heat map (time in seconds along x, trust along
+y, darker = more probable) with the expected trust, the reports about trust (feedback f_k at its
+value, critiques c_k on the expected-trust line) and, underneath, performance p_k and the
+intervention and external-cause events. Training steps show smoothed beliefs and test steps
+filtered ones, split by a vertical line, as in Fig. 5-4 a/b.
 
 :func:`plot_parameter_recovery` compares fitted parameters Θ with the ones the data were sampled
 from, one small scatter panel per parameter.
@@ -22,102 +23,213 @@ import pandas as pd
 _SYMLOG = {"w_id": 1.0, "k_c": 1.0, "o_c": 1e-4, "b_c": 1e-4}
 
 
+def window_times(evidence, window_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end (seconds) of every window on one time line, sessions back to back.
+
+    Each session begins where the previous one ended (its last window's start plus W), so the
+    time line has no gaps and sessions keep their own durations.
+
+    Parameters
+    ----------
+    evidence : optimo.Evidence
+        Uses ``session`` and ``start`` (window start times within each session).
+    window_s : float, optional
+        The window length W; by default the smallest positive step between window starts
+        within a session (1 s when no session has two windows).
+
+    Returns
+    -------
+    (start, end) : two (K,) float arrays
+    """
+    start = np.asarray(evidence.start, dtype=float)
+    session = np.asarray(evidence.session)
+    if window_s is None:
+        same = session[1:] == session[:-1]
+        steps = np.diff(start)[same]
+        steps = steps[steps > 0]
+        window_s = float(steps.min()) if steps.size else 1.0
+    if not (math.isfinite(window_s) and window_s > 0):
+        raise ValueError(f"window_s must be a positive number of seconds, got {window_s!r}")
+    out = np.empty_like(start)
+    offset, i = 0.0, 0
+    while i < len(start):
+        j = i
+        while j + 1 < len(start) and session[j + 1] == session[i]:
+            j += 1
+        rel = start[i:j + 1] - start[i]
+        out[i:j + 1] = offset + rel
+        offset += rel[-1] + window_s
+        i = j + 1
+    return out, out + window_s
+
+
 def plot_beliefs(evidence, result, path: str | Path | None = None, *, split: int | None = None,
                  true_trust: np.ndarray | None = None, predicted_f: np.ndarray | None = None,
-                 title: str = "",
-                 ax=None):
-    """Plot trust beliefs over the steps of ``evidence``.
+                 title: str = "", window_s: float | None = None, ax=None):
+    """Plot trust beliefs over the steps of ``evidence``, after the thesis's Fig. 5-4.
+
+    Three panels share one time axis in seconds (sessions back to back, see
+    :func:`window_times`; a thin grey line and a label on the top edge mark each session):
+
+    * **trust**: the belief of each window as a shaded column (each column scaled by its own
+      maximum, see the colour bar), the expected trust, the true trust when known, and the
+      reports that are about trust: feedback f_k as red diamonds at the reported value,
+      predicted feedback as crosses, and trust-change critiques c_k as arrowheads on the
+      expected-trust line (green ▲ gained, black ▼ lost, grey ● unchanged);
+    * **performance** p_k of every window, as a step line;
+    * **events**: interventions i_k and external causes e_k as bars over the windows where they
+      happened.
 
     Parameters
     ----------
     evidence : optimo.Evidence
         The K steps shown.
     result : BeliefResult or (K, B) array
-        Beliefs per step (histogram probabilities), or a result with ``probs`` and ``mean``.
+        Beliefs per step (histogram probabilities), or a result with ``probs``.
     path : str or Path, optional
         Where to save the figure (PNG, SVG or PDF by suffix).
     split : int, optional
-        Index of the first test step; a vertical line marks it.
+        Index of the first test step; a dotted red line marks it.
     true_trust : (K,) array, optional
         The true latent trust (synthetic data), drawn dashed.
     predicted_f : (K,) array, optional
         Predicted feedback (e.g. the MLE of ``model.predict(..., "f")``), NaN where none; drawn
         at the steps where feedback was reported.
-    ax : matplotlib Axes pair, optional
-        Two stacked axes to draw into (belief, factors); a new figure otherwise.
+    title : str
+        Figure title.
+    window_s : float, optional
+        Window length W in seconds; inferred from ``evidence.start`` by default.
+    ax : three matplotlib Axes, optional
+        Stacked axes to draw into (trust, performance, events); a new figure otherwise.
 
     Returns
     -------
     matplotlib.figure.Figure
     """
-    import matplotlib
-
-    if path is not None and ax is None:
-        matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    plt = _pyplot(headless=path is not None and ax is None)
+    from matplotlib.colors import Normalize
 
     probs = np.asarray(getattr(result, "probs", result), dtype=float)
     if probs.ndim != 2 or probs.shape[0] != len(evidence):
         raise ValueError(f"beliefs must be a (K, B) histogram with K = {len(evidence)}, "
                          f"got shape {probs.shape}")
+    if not np.all(np.isfinite(probs)) or (probs < 0).any():
+        raise ValueError("beliefs must be finite and non-negative")
     K, B = probs.shape
+    if split is not None and not 0 <= split <= K:
+        raise ValueError(f"split must be a step index in [0, {K}], got {split}")
+    t0, t1 = window_times(evidence, window_s)
+    mid = (t0 + t1) / 2
     centres = (np.arange(B) + 0.5) / B
-    mean = probs @ centres
+    mean = probs @ centres / np.maximum(probs.sum(axis=1), 1e-300)
     if ax is None:
-        fig, (top, bottom) = plt.subplots(2, 1, figsize=(11, 5.2), sharex=True,
-                                          gridspec_kw={"height_ratios": [3, 1.3]})
+        fig = plt.figure(figsize=(12, 6.4))
+        # columns: panels, colour bar, room for the colour bar's label, legends
+        grid = fig.add_gridspec(3, 4, height_ratios=[3, 1.1, 0.7],
+                                width_ratios=[1, 0.015, 0.05, 0.2], hspace=0.12, wspace=0.02)
+        top = fig.add_subplot(grid[0, 0])
+        mid_ax = fig.add_subplot(grid[1, 0], sharex=top)
+        bottom = fig.add_subplot(grid[2, 0], sharex=top)
+        cax = fig.add_subplot(grid[0, 1])
+        legend_axes = [fig.add_subplot(grid[r, 3]) for r in range(3)]
+        for a in legend_axes:
+            a.axis("off")
     else:
-        top, bottom = ax
+        top, mid_ax, bottom = ax
         fig = top.figure
-    steps = np.arange(K)
-    # normalise each column by its maximum so sharp and diffuse beliefs are both visible
+        cax, legend_axes = None, None
+
+    # trust panel -----------------------------------------------------------------------
+    # each column is scaled by its maximum so sharp and diffuse beliefs are both visible
     shade = probs / np.maximum(probs.max(axis=1, keepdims=True), 1e-300)
-    top.imshow(shade.T, origin="lower", aspect="auto", cmap="Greys", vmin=0, vmax=1,
-               extent=(-0.5, K - 0.5, 0, 1), interpolation="nearest")
-    top.plot(steps, mean, color="tab:blue", lw=1.6, label="expected trust")
+    edges_t = np.append(t0, t1[-1])
+    gaps = np.flatnonzero(t0[1:] > t1[:-1] + 1e-9)           # never with window_times
+    if gaps.size:
+        raise ValueError("windows overlap or leave gaps on the time line")
+    mesh = top.pcolormesh(edges_t, np.linspace(0, 1, B + 1), shade.T, cmap="Greys",
+                          norm=Normalize(0, 1), shading="flat", rasterized=True)
+    handles = [top.plot(mid, mean, color="tab:blue", lw=1.6, label="expected trust")[0]]
     if true_trust is not None:
-        top.plot(steps, np.asarray(true_trust)[-K:], color="tab:orange", lw=1.2, ls="--",
-                 label="true trust")
+        tt = np.asarray(true_trust, dtype=float)[-K:]
+        handles += top.plot(mid, tt, color="tab:orange", lw=1.2, ls="--", label="true trust")
     seen_f = ~np.isnan(evidence.f)
-    top.scatter(steps[seen_f], evidence.f[seen_f], s=46, marker="D", color="tab:red",
-                edgecolor="white", zorder=5, label="feedback f")
+    handles.append(top.scatter(mid[seen_f], evidence.f[seen_f], s=48, marker="D",
+                               color="tab:red", edgecolor="white", zorder=6,
+                               label="feedback f"))
     if predicted_f is not None:
-        shown = seen_f & ~np.isnan(np.asarray(predicted_f, dtype=float))
-        top.scatter(steps[shown], np.asarray(predicted_f)[shown], s=40, marker="x",
-                    color="black", zorder=6, label="predicted f (MLE)")
+        pf = np.asarray(predicted_f, dtype=float)
+        shown = seen_f & ~np.isnan(pf)
+        handles.append(top.scatter(mid[shown], pf[shown], s=42, marker="x", color="black",
+                                   zorder=7, label="predicted f (MLE)"))
+    for value, marker, colour, name in ((1, "^", "tab:green", "critique +1 (trust gained)"),
+                                        (-1, "v", "black", "critique −1 (trust lost)"),
+                                        (0, "o", "0.55", "critique 0 (unchanged)")):
+        sel = evidence.c == value
+        if sel.any():
+            handles.append(top.scatter(mid[sel], mean[sel], s=40 if value else 18,
+                                       marker=marker, color=colour, edgecolor="white",
+                                       linewidth=0.6, zorder=5, label=name))
     top.set_ylim(0, 1)
     top.set_ylabel("trust")
-    top.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), fontsize=8, ncol=4, frameon=False)
+    top.tick_params(labelbottom=False)
     if title:
-        top.set_title(title, pad=22)
+        top.set_title(title, pad=26)
 
-    bottom.plot(steps, evidence.p, color="tab:green", lw=1.0, label="performance p")
-    seen_i = evidence.i == 1
-    bottom.scatter(steps[seen_i], np.full(seen_i.sum(), 0.15), marker="|", s=60,
-                   color="tab:purple", label="intervention i")
-    for value, colour, y in ((1, "tab:blue", 0.9), (0, "tab:gray", 0.6), (-1, "tab:red", 0.3)):
-        sel = evidence.c == value
-        bottom.scatter(steps[sel], np.full(sel.sum(), y), marker="^" if value > 0 else
-                       "v" if value < 0 else "o", s=18, color=colour,
-                       label=f"critique {value:+d}" if value else "critique 0")
-    ext = evidence.e == 1
-    bottom.scatter(steps[ext], np.full(ext.sum(), 0.05), marker="s", s=12, color="black",
-                   label="external e")
-    bottom.set_ylim(-0.05, 1.05)
-    bottom.set_yticks([0, 0.5, 1])
-    bottom.set_xlabel("step k")
-    bottom.legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=7, frameon=False)
-    if split is not None:
-        for a in (top, bottom):
-            a.axvline(split - 0.5, color="tab:red", lw=1.0, ls=":")
+    # performance panel -----------------------------------------------------------------
+    mid_ax.stairs(evidence.p, edges_t, color="tab:green", lw=1.1)
+    mid_ax.set_ylim(-0.05, 1.05)
+    mid_ax.set_yticks([0, 0.5, 1])
+    mid_ax.set_ylabel("performance\np$_k$", fontsize=9)
+    mid_ax.tick_params(labelbottom=False)
+
+    # events panel: one lane per event type, a bar over each window where it happened -----
+    from matplotlib.patches import Patch
+
+    lanes = (("intervention i", evidence.i == 1, "tab:purple"),
+             ("external e", evidence.e == 1, "tab:brown"))
+    for row, (_name, hit, colour) in enumerate(lanes):
+        idx = np.flatnonzero(hit)
+        bottom.broken_barh(list(zip(t0[idx], t1[idx] - t0[idx])), (row + 0.15, 0.7),
+                           color=colour)
+    bottom.set_ylim(-0.1, len(lanes) + 0.1)
+    bottom.set_yticks([r + 0.5 for r in range(len(lanes))], [n for n, _, _ in lanes],
+                      fontsize=8)
+    bottom.set_xlabel("time (s), sessions back to back")
+    bottom.set_xlim(edges_t[0], edges_t[-1])
+
+    # sessions and the train/test split, across all panels ---------------------------------
+    starts = [0] + [k for k in range(1, K) if evidence.session[k] != evidence.session[k - 1]]
+    for a in (top, mid_ax, bottom):
+        for k in starts[1:]:
+            a.axvline(t0[k], color="0.6", lw=0.8, zorder=1)
+    ends = starts[1:] + [K]
+    for k0, k1 in zip(starts, ends):
+        top.text((t0[k0] + t1[k1 - 1]) / 2, 1.01, f"session {evidence.session[k0]}",
+                 transform=top.get_xaxis_transform(), ha="center", va="bottom", fontsize=7,
+                 color="0.35", clip_on=False)
+    if split is not None and 0 < split < K:
+        for a in (top, mid_ax, bottom):
+            a.axvline(t0[split], color="tab:red", lw=1.1, ls=":", zorder=4)
         box = {"facecolor": "white", "edgecolor": "none", "alpha": 0.8, "pad": 1.5}
-        top.text(split - 0.5, 0.97, "  test: filtered →", transform=top.get_xaxis_transform(),
+        top.text(t0[split], 0.97, "  test: filtered →", transform=top.get_xaxis_transform(),
                  fontsize=8, color="tab:red", va="top", bbox=box)
-        top.text(split - 0.5, 0.97, "← train: smoothed  ", transform=top.get_xaxis_transform(),
+        top.text(t0[split], 0.97, "← train: smoothed  ", transform=top.get_xaxis_transform(),
                  fontsize=8, color="tab:red", va="top", ha="right", bbox=box)
-    fig.tight_layout()
+
+    bar = fig.colorbar(mesh, cax=cax, ax=None if cax is not None else top)
+    bar.set_label("belief ÷ its maximum\nat that time", fontsize=8)
+    bar.ax.tick_params(labelsize=7)
+    lane_patches = [Patch(color=c, label=n) for n, _, c in reversed(lanes)]  # top lane first
+    perf = [plt.Line2D([], [], color="tab:green", lw=1.1, label="performance p")]
+    if legend_axes is not None:
+        for a, h in zip(legend_axes, (handles, perf, lane_patches)):
+            a.legend(handles=h, loc="center left", fontsize=7.5, frameon=False)
+    else:
+        top.legend(handles=handles, fontsize=7, loc="lower left")
     if path is not None:
-        fig.savefig(path, dpi=130)
+        fig.savefig(path, dpi=130, bbox_inches="tight")
+        if ax is None:
+            plt.close(fig)
     return fig
 
 

@@ -104,3 +104,106 @@ def test_recovery_rejects_bad_frames(tmp_path, change, match):
     with pytest.raises(ValueError, match=match):
         plot_parameter_recovery(true, fitted, tmp_path / "bad.png")
     assert not (tmp_path / "bad.png").exists()
+
+
+# --------------------------------------------------------------------------------------------
+# belief plots
+# --------------------------------------------------------------------------------------------
+
+def _evidence():
+    from optimo import Evidence
+
+    # three sessions of 4, 2 and 3 windows of W = 3 s; the second starts its clock at 1.5 s
+    start = np.array([0, 3, 6, 9, 1.5, 4.5, 0, 3, 6], dtype=float)
+    session = np.array([0, 0, 0, 0, 1, 1, 2, 2, 2])
+    c = np.array([1, np.nan, -1, 0, np.nan, -1, np.nan, 1, np.nan])
+    f = np.array([np.nan, 0.4, np.nan, np.nan, 0.7, np.nan, np.nan, np.nan, 0.2])
+    return Evidence(p=np.linspace(0, 1, 9), i=np.array([0, 1, 1, 0, 0, 0, 1, np.nan, 0]),
+                    e=np.array([0, 0, 0, 0, 1, 0, 0, 0, 0]), c=c, f=f, session=session,
+                    start=start)
+
+
+def _beliefs(k: int, b: int = 50, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    probs = rng.random((k, b)) ** 4
+    return probs / probs.sum(axis=1, keepdims=True)
+
+
+def test_window_times_put_sessions_back_to_back():
+    from analysis.plots import window_times
+
+    t0, t1 = window_times(_evidence())              # W inferred: smallest step, 3 s
+    # session 0 fills [0, 12), session 1 (clock from 1.5 s) [12, 18), session 2 [18, 27)
+    np.testing.assert_allclose(t0, [0, 3, 6, 9, 12, 15, 18, 21, 24])
+    np.testing.assert_allclose(t1, t0 + 3)
+    t0, _ = window_times(_evidence(), window_s=5.0)
+    np.testing.assert_allclose(t0, [0, 3, 6, 9, 14, 17, 22, 25, 28])
+    with pytest.raises(ValueError, match="window_s"):
+        window_times(_evidence(), window_s=0.0)
+
+
+def _labelled(fig):
+    return {c.get_label(): c for a in fig.axes for c in a.collections if c.get_label()
+            and not c.get_label().startswith("_")}
+
+
+def test_belief_plot_time_axis_sessions_and_markers(tmp_path):
+    from matplotlib.colors import to_rgb
+
+    from analysis.plots import plot_beliefs
+
+    ev = _evidence()
+    probs = _beliefs(len(ev))
+    path = tmp_path / "b.png"
+    fig = plot_beliefs(ev, probs, path, split=6, title="t")
+    assert mpimg.imread(path).shape[1] > 1000
+    top, perf, events = fig.axes[:3]
+    # the belief columns sit on the seconds of their windows, not on step numbers
+    mesh = top.collections[0]
+    xs = np.unique(mesh.get_coordinates()[..., 0])
+    np.testing.assert_allclose(xs, np.arange(0, 28, 3))
+    assert "time (s)" in events.get_xlabel()
+    assert perf.get_ylabel() and top.get_ylabel() == "trust"
+    assert [t.get_text() for t in events.get_yticklabels()] == ["intervention i", "external e"]
+    # a colour bar for the shading
+    assert any("belief" in a.get_ylabel() for a in fig.axes[3:])
+    # session boundaries at 12 s and 18 s in every panel, the split at window 6 (18 s)
+    for a in (top, perf, events):
+        grey = sorted(ln.get_xdata()[0] for ln in a.lines if ln.get_linestyle() == "-"
+                      and ln.get_color() == "0.6")
+        assert grey == [12.0, 18.0]
+        assert [ln.get_xdata()[0] for ln in a.lines if ln.get_linestyle() == ":"] == [18.0]
+    labels = [t.get_text() for t in top.texts]
+    assert {"session 0", "session 1", "session 2"} <= set(labels)
+    # critiques sit on the expected-trust line at their window's middle; feedback at its value
+    mean = probs @ ((np.arange(50) + 0.5) / 50)
+    mid = np.arange(9) * 3 + 1.5
+    marks = _labelled(fig)
+    for name, value in (("critique +1 (trust gained)", 1), ("critique −1 (trust lost)", -1),
+                        ("critique 0 (unchanged)", 0)):
+        sel = ev.c == value
+        np.testing.assert_allclose(marks[name].get_offsets(), np.column_stack([mid, mean])[sel])
+    seen = ~np.isnan(ev.f)
+    np.testing.assert_allclose(marks["feedback f"].get_offsets(),
+                               np.column_stack([mid[seen], ev.f[seen]]))
+    # a lost-trust critique cannot be mistaken for a feedback diamond: other shape, other colour
+    lost, fb = marks["critique −1 (trust lost)"], marks["feedback f"]
+    assert not np.allclose(lost.get_paths()[0].vertices[:4], fb.get_paths()[0].vertices[:4])
+    distance = np.linalg.norm(np.subtract(lost.get_facecolor()[0][:3], to_rgb("tab:red")))
+    assert distance > 0.5
+    np.testing.assert_allclose(fb.get_facecolor()[0][:3], to_rgb("tab:red"))
+    # interventions and external causes: one bar per window where they happened
+    bars = [c for c in events.collections]
+    assert len(bars) == 2
+    spans = [np.sort(np.unique(p.vertices[:, 0].round(6))) for p in bars[0].get_paths()]
+    assert [s[0] for s in spans] == [3.0, 6.0, 18.0]
+
+
+def test_belief_plot_rejects_mismatched_beliefs(tmp_path):
+    from analysis.plots import plot_beliefs
+
+    ev = _evidence()
+    with pytest.raises(ValueError, match="K = 9"):
+        plot_beliefs(ev, _beliefs(8), tmp_path / "x.png")
+    with pytest.raises(ValueError, match="split"):
+        plot_beliefs(ev, _beliefs(9), tmp_path / "x.png", split=12)
