@@ -3,8 +3,8 @@
 The diagram puts the treatments on an axis of mean ranks 1..k. Each treatment is linked by an
 elbow line to its name, the better half on the side of rank 1 and the rest on the other side, so
 lines never cross. Under the axis, one thick bar per Nemenyi clique joins treatments whose mean
-ranks differ by no more than the critical difference; above the axis a scale bar shows the CD
-itself. For a Bonferroni-Dunn comparison a single thick bar marks the interval of ranks within
+ranks differ by no more than the critical difference; above the axis, under the caption "mean rank
+(lower is better)", a scale bar shows the CD itself. For a Bonferroni-Dunn comparison a single thick bar marks the interval of ranks within
 one CD of the control.
 
 All sizes are worked out in typographic points from the label widths, so long treatment names
@@ -32,6 +32,10 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = ["cd_diagram"]
 
 log = logging.getLogger(__name__)
+
+#: the axis caption; every ranking in :mod:`analysis.stats` gives rank 1 to the best treatment
+#: (``better="max"`` turns the scores around before ranking), so lower is always better
+AXIS_LABEL = "mean rank (lower is better)"
 
 
 def _text_width_pt(text: str, fontsize: float, bold: bool = False) -> float:
@@ -157,7 +161,8 @@ def cd_diagram(result: NemenyiResult | ControlComparisonResult,
     lh = 1.45 * fs                       # one text line
     tick = 0.45 * fs
     tick_label_y = -(tick + 0.25 * fs)  # bottom of the tick labels
-    cd_y = tick_label_y - fs - 0.75 * fs
+    axis_label_y = tick_label_y - fs - 0.2 * fs
+    cd_y = axis_label_y - fs - 0.75 * fs
     cd_label_y = cd_y - 0.35 * fs
     top = cd_label_y - fs - 0.5 * fs
     if title:
@@ -237,6 +242,9 @@ def cd_diagram(result: NemenyiResult | ControlComparisonResult,
     for t in range(1, k):
         xt = X(t + 0.5)
         ax.plot([xt, xt], [0.0, -tick * 0.55], **line_kw)
+    # the ranks are always oriented so that 1 is the best treatment
+    ax.text(axis_end / 2.0, axis_label_y, AXIS_LABEL, ha="center", va="bottom",
+            fontsize=0.9 * fs, style="italic")
     # CD scale bar at the left end of the axis
     ax.plot([0.0, cd], [cd_y, cd_y], color="black", linewidth=1.2, solid_capstyle="butt")
     for xe in (0.0, cd):

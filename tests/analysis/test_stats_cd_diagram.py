@@ -82,6 +82,26 @@ def test_best_side_puts_rank_one_on_that_side():
         assert (ticks["1"].x0 < ticks["5"].x0) == (best == "left")
 
 
+@pytest.mark.parametrize("better", ["min", "max"])
+def test_axis_caption_says_lower_ranks_are_better(better):
+    # treatment T2 has the best scores in both directions of the metric: lowest for "min",
+    # highest for "max"; either way it gets rank 1, so the caption holds for both
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(25, 4)) + np.array([1.0, 0.5, 0.0, 1.5]) * (1 if better == "min" else -1)
+    res = analysis.nemenyi(x, better=better, treatments=["T0", "T1", "T2", "T3"])
+    assert res.mean_ranks.idxmin() == "T2"
+    for best in ("left", "right"):
+        fig = analysis.cd_diagram(res, best=best)
+        _, tboxes, _, texts = _boxes(fig)
+        box = {t.get_text(): b for t, b in zip(texts, tboxes)}
+        cap = box["mean rank (lower is better)"]
+        # over the middle of the rank axis, above its tick labels and below the CD label
+        assert cap.y0 > max(box[str(t)].y1 for t in range(1, 5))
+        assert cap.y1 < box[f"CD = {res.cd:.2f}"].y0
+        middle = (box["1"].x0 + box["1"].x1 + box["4"].x0 + box["4"].x1) / 4
+        assert abs((cap.x0 + cap.x1) / 2 - middle) < 2
+
+
 @pytest.mark.parametrize("suffix, magic", [(".png", b"\x89PNG"), (".svg", b"<?xml")])
 def test_saves_png_and_svg(tmp_path, suffix, magic):
     path = tmp_path / f"cd{suffix}"
