@@ -3,9 +3,9 @@
 The diagram puts the treatments on an axis of mean ranks 1..k. Each treatment is linked by an
 elbow line to its name, the better half on the side of rank 1 and the rest on the other side, so
 lines never cross. Under the axis, one thick bar per Nemenyi clique joins treatments whose mean
-ranks differ by no more than the critical difference; above the axis, under the caption "mean rank
-(lower is better)", a scale bar shows the CD itself. For a Bonferroni-Dunn comparison a single thick bar marks the interval of ranks within
-one CD of the control.
+ranks differ by no more than the critical difference; above the axis come the caption "mean rank
+(lower is better)" and a scale bar that shows the CD itself. For a Bonferroni-Dunn comparison a
+single thick bar marks the interval of ranks within one CD of the control.
 
 All sizes are worked out in typographic points from the label widths, so long treatment names
 widen the figure (or, when drawing into a caller's axes, shrink the rank scale) instead of
