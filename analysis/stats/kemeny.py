@@ -21,8 +21,10 @@ only on the internal order of ``S``, so
 where ``c`` is the lowest-placed member of ``S``. ``f(all)`` is the optimum; tracing back every
 ``c`` that attains the maximum yields every optimal ordering, and the same recursion with sums
 instead of maxima counts them, so a huge set of tied optima is counted exactly without being
-listed. The states are processed one subset size at a time with vectorised numpy, which handles
-20 candidates (about a million subsets) in a second or two.
+listed. The states are processed one subset size at a time with vectorised numpy. Measured on
+five random profiles of 7 voters over 20 candidates (about a million subsets), on one core of a
+shared two-core machine: 2.9-3.5 s each with the split below switched off; with it on, two of
+the five split into smaller components and took 0.5-0.7 s, the other three 2.8-3.6 s.
 
 Before the programme runs, candidates are split by the extended Condorcet rule: compute the
 strongly connected components of the graph with an edge ``a -> b`` unless ``b`` strictly beats
