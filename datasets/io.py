@@ -23,7 +23,14 @@ import re
 import numpy as np
 import pandas as pd
 
-from .schema import BINARY_COLUMNS, LABEL_COLUMNS, SchemaError, validate_frames
+from .schema import (
+    BINARY_COLUMNS,
+    LABEL_COLUMNS,
+    NUMERIC_COLUMNS,
+    SchemaError,
+    frame_problems,
+    validate_frames,
+)
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +53,82 @@ def _labels_from_text(col: pd.Series) -> pd.Series:
     return col
 
 
+def _numbers_from_text(col: pd.Series) -> pd.Series:
+    """A numeric column pandas could not parse whole: fields that read as numbers become floats,
+    the others stay text, so the schema names exactly those fields (and their rows). Missing is
+    an empty field only: the text ``nan`` stays text, as it does when pandas parses a column."""
+    parsed = pd.to_numeric(col, errors="coerce").to_numpy(dtype=float)
+    text = col.to_numpy(dtype=object)
+    unparsed = col.notna().to_numpy() & np.isnan(parsed)
+    values = parsed.astype(object)
+    values[unparsed] = text[unparsed]
+    return pd.Series(values, index=col.index, name=col.name, dtype=object)
+
+
+def _in_file_terms(path: str, problem: SchemaError) -> SchemaError:
+    """The problem with the path in front, and how data rows map to file lines where it names
+    rows."""
+    where = " (row r is line r + 2 of the file)" if problem.rows else ""
+    return SchemaError(f"{path}: {problem}{where}", column=problem.column, rows=problem.rows)
+
+
+def inspect_frames(path: str | os.PathLike) -> tuple[pd.DataFrame | None, list[SchemaError]]:
+    """Read a frame log written as CSV and list every way it breaks the schema.
+
+    Parameters
+    ----------
+    path : str or path-like
+        CSV file (compression is inferred from the suffix, e.g. ``.csv.gz``).
+
+    Returns
+    -------
+    frames : DataFrame or None
+        The validated frame log (as :func:`read_frames` returns it), or None when there are
+        problems.
+    problems : list of SchemaError
+        Empty when the file is valid; otherwise every problem
+        :func:`datasets.schema.frame_problems` finds (or the one reason the file is not readable
+        as CSV), each message starting with the path.
+
+    Raises
+    ------
+    FileNotFoundError
+        If ``path`` does not exist.
+    IsADirectoryError
+        If ``path`` is a folder.
+    """
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"frame log {path!r} does not exist")
+    if os.path.isdir(path):
+        raise IsADirectoryError(f"frame log {path!r} is a folder; give the path of one CSV file")
+    try:
+        header = pd.read_csv(path, nrows=0).columns
+        # Labels are read as text (no missing-value guessing) and converted by the label rule;
+        # in every other column only an empty field means missing.
+        frames = pd.read_csv(
+            path,
+            dtype={c: str for c in LABEL_COLUMNS if c in header},
+            keep_default_na=False,
+            na_values={c: [""] for c in header if c not in LABEL_COLUMNS},
+            **_ROUND_TRIP,
+        )
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError) as exc:
+        return None, [SchemaError(f"{path}: not a readable CSV frame log: {exc}")]
+    for name in LABEL_COLUMNS:
+        if name in frames.columns:
+            frames[name] = _labels_from_text(frames[name])
+    for name in NUMERIC_COLUMNS:
+        if name in frames.columns and not pd.api.types.is_numeric_dtype(frames[name].dtype):
+            frames[name] = _numbers_from_text(frames[name])
+    problems = frame_problems(frames)
+    if problems:
+        return None, [_in_file_terms(path, p) for p in problems]
+    out = validate_frames(frames)
+    log.debug("read %d frames from %s", len(out), path)
+    return out, []
+
+
 def read_frames(path: str | os.PathLike) -> pd.DataFrame:
     """Read and validate a frame log written as CSV (see the module docstring for the format).
 
@@ -64,36 +147,17 @@ def read_frames(path: str | os.PathLike) -> pd.DataFrame:
     ------
     FileNotFoundError
         If ``path`` does not exist (the message names it).
+    IsADirectoryError
+        If ``path`` is a folder.
     SchemaError
-        If the file is not readable as CSV, or its content breaks the schema; the message starts
-        with the path and names the column and rows at fault.
+        If the file is not readable as CSV, or its content breaks the schema: the first problem
+        :func:`inspect_frames` lists, starting with the path and naming the column, the rows
+        and the values at fault (a field that is not a number is shown as written).
     """
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"frame log {path!r} does not exist")
-    try:
-        header = pd.read_csv(path, nrows=0).columns
-        # Labels are read as text (no missing-value guessing) and converted by the label rule;
-        # in every other column only an empty field means missing.
-        frames = pd.read_csv(
-            path,
-            dtype={c: str for c in LABEL_COLUMNS if c in header},
-            keep_default_na=False,
-            na_values={c: [""] for c in header if c not in LABEL_COLUMNS},
-            **_ROUND_TRIP,
-        )
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError) as exc:
-        raise SchemaError(f"{path}: not a readable CSV frame log: {exc}") from exc
-    for name in LABEL_COLUMNS:
-        if name in frames.columns:
-            frames[name] = _labels_from_text(frames[name])
-    try:
-        out = validate_frames(frames)
-    except SchemaError as exc:
-        raise SchemaError(f"{path}: {exc} (row r is line r + 2 of the file)", column=exc.column,
-                          rows=exc.rows) from exc
-    log.debug("read %d frames from %s", len(out), path)
-    return out
+    frames, problems = inspect_frames(path)
+    if problems:
+        raise problems[0]
+    return frames
 
 
 def write_frames(df: pd.DataFrame, path: str | os.PathLike) -> None:

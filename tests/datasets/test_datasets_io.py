@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 
 from datasets import SchemaError, read_frames, write_frames
+from datasets.io import inspect_frames
 
 
 def frames(user, session, n=8, seed=0):
@@ -143,8 +144,104 @@ def test_missing_column_in_file(tmp_path):
     path = tmp_path / "bad.csv"
     path.write_text("user,session,time,agent_ok,intervening,external,critique\n"
                     "a,0,0.0,1,0,0,\n")
-    with pytest.raises(SchemaError, match="bad.csv.*feedback"):
+    with pytest.raises(SchemaError, match="bad.csv.*feedback") as info:
         read_frames(path)
+    assert "line" not in str(info.value)  # no row is named, so no word on rows and lines
+
+
+def test_empty_file_names_no_rows(tmp_path):
+    path = tmp_path / "empty.csv"
+    path.write_text("")
+    with pytest.raises(SchemaError, match="empty.csv") as info:
+        read_frames(path)
+    assert "line" not in str(info.value) and info.value.rows == []
+
+
+HEAD = "user,session,time,agent_ok,intervening,external,critique,feedback\n"
+
+
+def study_text(n=40, edits=None):
+    """n frames of one session as CSV text; edits maps (row, column) to the field written."""
+    names = HEAD.strip().split(",")
+    lines = [HEAD.strip()]
+    for r in range(n):
+        row = {"user": "p07", "session": "1", "time": f"{r / 10:g}", "agent_ok": "1",
+               "intervening": "0", "external": "0", "critique": "", "feedback": ""}
+        for (er, col), text in (edits or {}).items():
+            if er == r:
+                row[col] = text
+        lines.append(",".join(row[c] for c in names))
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize("column", ["agent_ok", "time", "feedback"])
+def test_one_non_numeric_field_is_named_with_its_row(tmp_path, column):
+    path = tmp_path / "study.csv"
+    path.write_text(study_text(40, {(17, column): "yes"}))
+    with pytest.raises(SchemaError) as info:
+        read_frames(path)
+    msg = str(info.value)
+    assert info.value.column == column and info.value.rows == [17]
+    assert "rows [17] hold ['yes']" in msg and "more" not in msg
+    assert "line r + 2" in msg  # row 17 is line 19: the header is line 1, row 0 is line 2
+    line_19 = path.read_text().splitlines()[18].split(",")
+    assert line_19[HEAD.strip().split(",").index(column)] == "yes"
+
+
+def test_every_non_numeric_field_is_named_as_written(tmp_path):
+    path = tmp_path / "study.csv"
+    path.write_text(study_text(30, {(3, "critique"): "+", (8, "critique"): "nan",
+                                    (9, "critique"): "1", (20, "critique"): " -1 "}))
+    with pytest.raises(SchemaError) as info:
+        read_frames(path)
+    assert info.value.rows == [3, 8]
+    assert "['+', 'nan']" in str(info.value)  # missing is an empty field, not the text nan
+
+
+def test_numbers_with_spaces_in_a_column_read_as_numbers(tmp_path):
+    path = tmp_path / "study.csv"
+    path.write_text(study_text(5, {(2, "critique"): " -1 ", (4, "feedback"): "0.25 "}))
+    back = read_frames(path)
+    assert back["critique"].iloc[2] == -1.0 and back["feedback"].iloc[4] == 0.25
+    assert back["critique"].isna().sum() == 4
+
+
+def test_negative_time_on_a_session_start_is_rejected(tmp_path):
+    path = tmp_path / "study.csv"
+    path.write_text(study_text(5, {(0, "time"): "-0.5"}))
+    with pytest.raises(SchemaError, match=r"'time' must be non-negative.*\[0\] hold \[-0.5\]"):
+        read_frames(path)
+
+
+def test_a_folder_is_not_a_frame_log(tmp_path):
+    with pytest.raises(IsADirectoryError, match="is a folder; give the path of one CSV") as info:
+        read_frames(tmp_path)
+    assert str(tmp_path) in str(info.value)
+    with pytest.raises(IsADirectoryError):
+        inspect_frames(tmp_path)
+
+
+def test_inspect_lists_every_problem_in_file_terms(tmp_path):
+    path = tmp_path / "study.csv"
+    path.write_text(study_text(12, {(2, "agent_ok"): "yes", (5, "intervening"): "2",
+                                    (7, "feedback"): "1.5", (11, "time"): "0.3"}))
+    frames, problems = inspect_frames(path)
+    assert frames is None
+    assert [(p.column, p.rows) for p in problems] == [
+        ("agent_ok", [2]), ("intervening", [5]), ("feedback", [7]), ("time", [11])]
+    assert all(str(p).startswith(str(path)) and "line r + 2" in str(p) for p in problems)
+    with pytest.raises(SchemaError) as info:
+        read_frames(path)
+    assert str(info.value) == str(problems[0])
+
+
+def test_inspect_returns_the_frames_of_a_valid_file(tmp_path):
+    path = tmp_path / "study.csv"
+    path.write_text(study_text(12))
+    frames, problems = inspect_frames(path)
+    assert problems == []
+    pd.testing.assert_frame_equal(frames, read_frames(path))
+    np.testing.assert_array_equal(frames["time"], np.arange(12) / 10)
 
 
 def test_write_validates_and_writes_nothing(tmp_path):

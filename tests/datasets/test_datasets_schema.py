@@ -5,6 +5,7 @@ import pandas as pd
 import pytest
 
 from datasets import SchemaError, validate_frames
+from datasets.schema import frame_problems
 from optimo.evidence import FRAME_COLUMNS
 
 
@@ -103,7 +104,7 @@ def test_wrong_type_string_in_numeric_column(column):
     df = set_value(good_frames(), 30, column, "1")  # a numeric-looking string is still a string
     df = set_value(df, 50, column, "high")
     msg = expect_error(df, column, [30, 50])
-    assert "numeric" in msg
+    assert "numeric" in msg and "['1', 'high']" in msg
 
 
 def test_wrong_type_string_dtype_column():
@@ -156,9 +157,17 @@ def test_time_finite(bad):
 
 def test_time_backwards_inside_user_session():
     df = good_frames()
-    df.loc[30, "time"] = -0.1  # user a, session 0: 0.0 then -0.1
+    df.loc[10, "time"] = 0.5  # user a, session 0: 0.5 then 0.1
     msg = expect_error(df, "time", [30])
     assert "backwards" in msg and "'a'" in msg
+
+
+@pytest.mark.parametrize("row", [10, 30])  # the first row of a session, and a later one
+def test_time_negative(row):
+    df = good_frames()
+    df.loc[row, "time"] = -0.1
+    msg = expect_error(df, "time", [row])
+    assert "non-negative" in msg and "-0.1" in msg
 
 
 def test_time_may_restart_across_users_and_sessions():
@@ -188,3 +197,35 @@ def test_empty_frame_with_columns_passes():
     df = good_frames().iloc[:0]
     out = validate_frames(df)
     assert len(out) == 0 and out["time"].dtype == np.float64
+
+
+def test_frame_problems_empty_for_a_valid_log():
+    assert frame_problems(good_frames()) == []
+
+
+def test_frame_problems_lists_every_problem_and_validate_raises_the_first():
+    df = set_value(good_frames(), 20, "session", None)
+    df = set_value(df, 30, "agent_ok", "yes")
+    df = set_value(df, 40, "feedback", 3.0)
+    df = set_value(df, 60, "feedback", -1.0)
+    df = set_value(df, 50, "critique", 0.5)
+    found = [(p.column, p.rows) for p in frame_problems(df)]
+    assert found == [("session", [20]), ("agent_ok", [30]), ("critique", [50]),
+                     ("feedback", [40, 60])]
+    with pytest.raises(SchemaError) as info:
+        validate_frames(df)
+    assert (info.value.column, info.value.rows) == found[0]
+
+
+def test_frame_problems_judge_time_order_only_on_valid_times():
+    df = good_frames()
+    df.loc[10, "time"] = 0.5   # row 30 goes backwards ...
+    df.loc[50, "time"] = -1.0  # ... but a negative time is reported instead
+    assert [(p.column, p.rows) for p in frame_problems(df)] == [("time", [50])]
+    df.loc[50, "time"] = 0.0
+    assert [(p.column, p.rows) for p in frame_problems(df)] == [("time", [30])]
+
+
+def test_frame_problems_stop_at_missing_columns():
+    df = set_value(good_frames(), 30, "agent_ok", 7).drop(columns=["feedback"])
+    assert [p.column for p in frame_problems(df)] == ["feedback"]
