@@ -9,7 +9,11 @@ Everything runs on one core (``cv2.setNumThreads(1)``, single-threaded BLAS).
 The reference is the straightforward pipeline one would write first: per-pixel feature
 embedding in numpy, ``cv2.kmeans`` from k-means++ seeds on every frame (no carried-over
 centroids), median filter, region merging with a Python loop over components, Canny edges and
-``findContours`` for the longest edge, ``cv2.fitLine`` and the same PD law.
+``findContours`` for the longest edge, ``cv2.fitLine``, a search of 4001 samples along the line
+for the in-frame point closest to straight ahead, and the same proportional law. The search is
+vectorised with numpy: an earlier version looped over the samples in Python, which took about
+half of the reference's time and doubled the reported speed-up; the benchmark still times that
+loop once per resolution and checks that both searches return the same angle.
 
 The thesis's pipeline ran at 10 Hz (§A.2.1), which is the budget quoted in the output.
 """
@@ -113,6 +117,30 @@ def naive_step(frame: np.ndarray, appearance: str, kp: float) -> float | None:
         return None
     c = max(contours, key=len).reshape(-1, 2).astype(np.float32)
     vx, vy, x0, y0 = cv2.fitLine(c, cv2.DIST_L2, 0, 0.01, 0.01).ravel()
+    best = _heading_target(vx, vy, x0, y0, w, h)
+    return None if best is None else max(-1.0, min(1.0, kp * best))
+
+
+def _heading_target(vx: float, vy: float, x0: float, y0: float, w: int, h: int
+                    ) -> float | None:
+    """Angle from straight ahead of the in-frame point of the line closest to ahead.
+
+    Samples the line at 4001 points, all at once with numpy (a competent first version; a
+    per-sample Python loop would make the reference slower than it needs to be).
+    """
+    t = np.linspace(-2 * max(h, w), 2 * max(h, w), 4001)
+    px, py = x0 + t * vx, y0 + t * vy
+    inside = (px >= 0) & (px <= w - 1) & (py >= 0) & (py <= h - 1)
+    if not inside.any():
+        return None
+    ang = np.arctan2((w - 1) / 2 - px[inside], (h - 1) / 2 - py[inside])
+    return float(ang[np.argmin(np.abs(ang))])
+
+
+def _heading_target_loop(vx: float, vy: float, x0: float, y0: float, w: int, h: int
+                         ) -> float | None:
+    """The same search one sample at a time in Python (the earlier reference, kept to show
+    what it cost and that the vectorised search returns the same angle)."""
     best = None
     for t in np.linspace(-2 * max(h, w), 2 * max(h, w), 4001):
         px, py = x0 + t * vx, y0 + t * vy
@@ -120,7 +148,40 @@ def naive_step(frame: np.ndarray, appearance: str, kp: float) -> float | None:
             ang = math.atan2((w - 1) / 2 - px, (h - 1) / 2 - py)
             if best is None or abs(ang) < abs(best):
                 best = ang
-    return None if best is None else max(-1.0, min(1.0, kp * best))
+    return best
+
+
+def _fitted_lines(frames: list[np.ndarray]) -> list[tuple]:
+    """The line each frame's naive pipeline fits (for timing the endpoint search alone)."""
+    lines = []
+    for f in frames:
+        h, w = f.shape[:2]
+        _, lab, _ = cv2.kmeans(_embed(f, "hue"), 2, None,
+                               (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 10, 1e-3), 1,
+                               cv2.KMEANS_PP_CENTERS)
+        mask = _merge_loop(cv2.medianBlur(np.where(lab.reshape(h, w) == 0, 255, 0)
+                                          .astype(np.uint8), 5), 1)
+        contours, _ = cv2.findContours(cv2.Canny(mask, 50, 150), cv2.RETR_LIST,
+                                       cv2.CHAIN_APPROX_NONE)
+        if contours:
+            c = max(contours, key=len).reshape(-1, 2).astype(np.float32)
+            lines.append((*cv2.fitLine(c, cv2.DIST_L2, 0, 0.01, 0.01).ravel(), w, h))
+    return lines
+
+
+def _compare_searches(frames: list[np.ndarray]) -> None:
+    lines = _fitted_lines(frames)
+    t0 = time.perf_counter()
+    loop = [_heading_target_loop(*ln) for ln in lines]
+    t1 = time.perf_counter()
+    vec = [_heading_target(*ln) for ln in lines]
+    t2 = time.perf_counter()
+    same = sum((a is None and b is None) or (a is not None and b is not None
+                                             and abs(a - b) < 1e-9) for a, b in zip(loop, vec))
+    w, h = frames[0].shape[1], frames[0].shape[0]
+    print(f"{w}x{h:<6} naive endpoint search per frame: Python loop "
+          f"{1e3 * (t1 - t0) / len(lines):.2f} ms, vectorised {1e3 * (t2 - t1) / len(lines):.3f} "
+          f"ms; same angle on {same}/{len(lines)} frames")
 
 
 # ------------------------------------------------------------------------------------------
@@ -163,6 +224,7 @@ def main() -> None:
                     ref = f"{'-':>9} {'-':>8}"
                 print(f"{w}x{h:<6} {app:>10} {boundary:>8} {ours:9.0f} {ours / BUDGET_HZ:7.0f}x "
                       f"{ref} {100 * np.mean(oks):5.1f}")
+        _compare_searches(frames)
         # control-only re-evaluation with cached perception (APEX refinement between frames)
         trk = BoundaryTracker()
         s = trk.state
