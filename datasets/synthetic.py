@@ -314,21 +314,25 @@ def protocol_frames(rng: np.random.Generator, protocol: SessionProtocol, q: np.n
         Frame indices (within each session) of the critique prompts.
     """
     n_frames, fps = protocol.n_frames, protocol.fps
-    time = np.arange(n_frames) / fps
-    parts, prompts = [], []
+    ok, ext, prompts = [], [], []
     for s in range(protocol.sessions):
-        ext = np.zeros(n_frames)
+        switches = np.zeros(n_frames)
         if protocol.switch_rate > 0:
             n_switch = rng.poisson(protocol.switch_rate * n_frames / fps)
-            ext[np.floor(rng.uniform(0.0, n_frames / fps, n_switch) * fps).astype(np.int64)
-                .clip(0, n_frames - 1)] = 1.0
-        parts.append(pd.DataFrame({
-            "user": [user] * n_frames, "session": s, "time": time,
-            "agent_ok": failure_chain(rng, n_frames, float(q[s]), protocol.fail_run_s, fps),
-            "intervening": 0.0, "external": ext, "critique": np.nan, "feedback": np.nan,
-        }))
+            switches[np.floor(rng.uniform(0.0, n_frames / fps, n_switch) * fps)
+                     .astype(np.int64).clip(0, n_frames - 1)] = 1.0
+        ext.append(switches)
+        ok.append(failure_chain(rng, n_frames, float(q[s]), protocol.fail_run_s, fps))
         prompts.append(prompt_frames(rng, n_frames, fps, protocol.prompt_s))
-    return pd.concat(parts, ignore_index=True)[list(FRAME_COLUMNS)], prompts
+    n_all = protocol.sessions * n_frames
+    frames = pd.DataFrame({
+        "user": [user] * n_all, "session": np.repeat(np.arange(protocol.sessions), n_frames),
+        "time": np.tile(np.arange(n_frames) / fps, protocol.sessions),
+        "agent_ok": np.concatenate(ok), "intervening": np.zeros(n_all),
+        "external": np.concatenate(ext), "critique": np.full(n_all, np.nan),
+        "feedback": np.full(n_all, np.nan),
+    })
+    return frames[list(FRAME_COLUMNS)], prompts
 
 
 def window_steps(frames: pd.DataFrame, window_s: float,
