@@ -87,3 +87,55 @@ def test_overlay_rejects_mismatched_input(synth):
         draw_overlay(img, None, 0.0)
     with pytest.raises(ValueError, match="agent_cmd"):
         draw_overlay(img, res, float("nan"))
+
+
+def _lab(bgr) -> np.ndarray:
+    import cv2
+
+    return cv2.cvtColor(np.uint8([[bgr]]), cv2.COLOR_BGR2LAB)[0, 0].astype(float) * \
+        np.array([100 / 255, 1, 1]) - np.array([0, 128, 128])
+
+
+# blue water and green/brown land as the simulator paints them (coastline, fjord), and the
+# tracker tests' own water and land
+TERRAIN = {"deep water": (168, 112, 44), "shallow water": (165, 122, 62),
+           "fjord water": (95, 70, 40), "green land": (62, 122, 82), "brown land": (70, 104, 132),
+           "test water": (190, 90, 30), "test land": (50, 150, 70)}
+
+
+def test_agent_arrow_colour_stands_apart_from_the_line_and_the_terrain():
+    # CIE 1976 colour difference (OpenCV's L*a*b*): ~2.3 is a just-noticeable difference
+    def delta(a, b):
+        return float(np.linalg.norm(_lab(a) - _lab(b)))
+
+    assert delta(AGENT_COLOR, LINE_COLOR) > 100
+    assert delta(AGENT_COLOR, HUMAN_COLOR) > 60
+    for name, colour in TERRAIN.items():
+        if "water" in name:
+            assert delta(AGENT_COLOR, colour) > 80, name
+
+
+def test_arrow_along_the_line_keeps_both_visible(synth):
+    # water left, land right, the boundary straight up through the image centre
+    rng = np.random.default_rng(1)
+    img = synth.paint(synth.half_plane(H, W, (W / 2, H / 2), 0.0), synth.LAND, synth.WATER, 3.0,
+                      rng)
+    trk = BoundaryTracker()
+    res = trk.step(img)
+    assert res.ok
+    out = draw_overlay(img, res, 0.0)
+    ox, oy = res.perception.origin
+    agent = _is(out, AGENT_COLOR, 30)
+    line = _is(out, LINE_COLOR, 40)
+    ys, xs = np.nonzero(agent)
+    # the arrow covers the line from the centre upwards and is drawn on top of it
+    assert ys.min() < oy - 0.3 * min(H, W) and abs(xs.mean() - ox) < 3
+    # the line shows below the arrow and beyond its tip
+    below = line[int(oy) + 5:, :].any(axis=1).mean()
+    above = line[:max(1, int(ys.min()) - 2), :].any(axis=1).mean()
+    assert below > 0.9 and above > 0.5
+    # the arrow has an outline: dark pixels right next to it on both sides
+    row = int(oy - 0.2 * min(H, W))
+    cols = np.nonzero(agent[row])[0]
+    side = out[row, [cols.min() - 1, cols.max() + 1]].astype(int)
+    assert side.max() < 60
