@@ -22,6 +22,7 @@ setup(
         "opencv-python-headless>=4.8,<6",
         "pymavlink>=2.4",
         "tqdm>=4.60",
+        "joblib>=1.3",  # users of a cohort fit in parallel processes
     ],
     extras_require={
         "test": ["pytest>=7", "hypothesis>=6", "scikit-posthocs>=0.9", "ruff>=0.17,<0.18"],

@@ -16,11 +16,13 @@ from .evidence import FRAME_COLUMNS, Evidence, windows
 from .histogram import HistogramBackend
 from .model import OnlineEstimator, OPTIMo
 from .params import BOUNDS, PERSONAL, Params, table_5_1
+from .population import Population, default_population
 
 __all__ = [
     "BOUNDS", "Belief", "BeliefResult", "Evidence", "FRAME_COLUMNS", "HistogramBackend",
     "ImpossibleEvidenceError", "Network", "OPTIMo", "Observation", "OnlineEstimator", "PERSONAL",
-    "Params", "Prediction", "Transition", "table_5_1", "windows",
+    "Params", "Population", "Prediction", "Transition", "default_population", "table_5_1",
+    "windows",
 ]
 
 
@@ -31,9 +33,13 @@ def __getattr__(name):
 
         return ParticleBackend
     if name == "fit":
-        from .em import fit
+        from .fitting import fit
 
         return fit
+    if name == "fit_cohort":
+        from .cohort import fit_cohort
+
+        return fit_cohort
     if name == "evaluate":
         from .evaluation import evaluate
 

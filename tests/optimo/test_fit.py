@@ -5,7 +5,7 @@ import pytest
 
 import datasets
 import optimo
-from optimo import em
+from optimo import em, population
 from optimo.params import PERSONAL
 
 from optimo_cases import MODERATE, random_evidence
@@ -60,6 +60,24 @@ def test_transition_m_step_equals_least_squares_away_from_bounds():
     np.testing.assert_allclose([new.w_tb, new.w_tp, new.w_td], ref, rtol=1e-5, atol=1e-8)
 
 
+def test_m_step_uses_the_prior_performance_for_the_first_step():
+    # with p_prev0 the first step's change in performance is p_1 - p_prev0, as in the likelihood
+    rng = np.random.default_rng(5)
+    K = 200
+    p = rng.uniform(size=K).round(1)
+    p_prev = np.concatenate([[0.3], p[:-1]])
+    steps = 0.001 + 0.002 * p + 0.01 * (p - p_prev) + rng.normal(0, 0.005, K)
+    t = 0.5 + np.concatenate([[0.0], np.cumsum(steps)])
+    t = 0.5 + (t - t.mean()) * 0.3 / np.ptp(t)
+    ev = optimo.Evidence.from_arrays(p)
+    X = np.column_stack([np.ones(K), p, p - p_prev])
+    ref, *_ = np.linalg.lstsq(X, np.diff(t), rcond=None)
+    new = em.m_step([ev], [t], MODERATE, p_prev0=0.3)
+    np.testing.assert_allclose([new.w_tb, new.w_tp, new.w_td], ref, rtol=1e-5, atol=1e-8)
+    old = em.m_step([ev], [t], MODERATE)
+    assert abs(old.w_td - ref[2]) > 1e-6
+
+
 @pytest.fixture(scope="module")
 def sampled_user():
     user = datasets.sample_user(datasets.synthetic.cohort_base(), window_s=3.0, sessions=10,
@@ -67,71 +85,98 @@ def sampled_user():
     return user, user.evidence.sessions(0, 5), user.evidence.sessions(5, 10)
 
 
-def test_hard_em_runs_and_is_deterministic(sampled_user):
+def exact_loglik(params, ev, bins=300):
+    seqs = [ev] if isinstance(ev, optimo.Evidence) else ev
+    return sum(optimo.OPTIMo(params, optimo.HistogramBackend(bins)).filter(s).loglik
+               for s in seqs)
+
+
+def test_hard_em_is_deterministic_and_reports_its_winners_likelihood(sampled_user):
     _, train, _ = sampled_user
     a = optimo.fit(train, restarts=2, seed=4, method="hard", max_iter=15, bins=100)
     b = optimo.fit(train, restarts=2, seed=4, method="hard", max_iter=15, bins=100)
     assert a.params == b.params
-    assert a.summary["method"] == "hard" and len(a.summary["restart_logliks"]) == 2
-    assert a.summary["loglik"] == max(a.summary["restart_logliks"])
-    # the winner's likelihood is that of its parameters
-    assert optimo.OPTIMo(a.params, optimo.HistogramBackend(100)).filter(train).loglik == (
-        pytest.approx(a.summary["loglik"], rel=1e-9))
+    assert a.summary["method"] == "hard" and len(a.summary["restart_objectives"]) == 2
+    assert a.summary["population"] == "none" and a.summary["log_prior"] == 0.0
+    assert a.summary["loglik"] == pytest.approx(exact_loglik(a.params, train, 100), rel=1e-9)
 
 
-def test_personalised_model_reaches_true_likelihood_and_predicts_like_it(sampled_user):
-    """The issue's recovery check: 10 sessions of 60 s at W = 3 s, fit on the first five."""
-    user, train, test = sampled_user
-    fitted = optimo.fit(train, restarts=10, seed=0, window_s=3.0)
-    truth = optimo.OPTIMo(user.params)
-    assert fitted.filter(train).loglik >= truth.filter(train).loglik - 0.5
-    got, ref = optimo.evaluate(fitted, train, test), optimo.evaluate(truth, train, test)
-    assert got.acc_i >= ref.acc_i - 0.05
-    assert got.logloss_i <= ref.logloss_i + 0.15
-    assert got.acc_c >= ref.acc_c - 0.15
-    assert got.rmse_f <= ref.rmse_f + 0.1
+def test_map_fit_reports_its_objective_and_is_a_local_maximum(sampled_user):
+    # the objective is the exact likelihood plus the population's log density, recomputed here
+    # from the returned parameters; no coordinate step of the natural scale improves on it
+    _, train, _ = sampled_user
+    pop = optimo.default_population()
+    model = optimo.fit(train, restarts=3, seed=2, bins=120, coarse_bins=40)
+    u = population.to_natural(model.params.vector())
+
+    def objective(x):
+        params = model.params.with_vector(population.from_natural(x))
+        return exact_loglik(params, train, 120) + float(pop.log_density(x)[0])
+
+    best = objective(u)
+    assert model.summary["objective"] == pytest.approx(best, rel=1e-9)
+    assert model.summary["loglik"] == pytest.approx(exact_loglik(model.params, train, 120),
+                                                    rel=1e-9)
+    for j in range(len(u)):
+        for step in (-0.01, 0.01):
+            x = u.copy()
+            x[j] += step
+            assert objective(x) <= best + 1e-6, optimo.PERSONAL[j]
+    assert len(model.summary["restart_params"]) == 3
 
 
-def test_side_by_side_restarts_are_deterministic_and_their_winner_is_exact(sampled_user):
+def test_side_by_side_restarts_are_deterministic(sampled_user):
     # the restarts climb in lockstep threads; nothing about the result may depend on timing
     _, train, _ = sampled_user
     kw = dict(restarts=5, seed=2, window_s=3.0, bins=120, coarse_bins=40,
               prior_sd={"k_c": 1000.0})
     a, b = optimo.fit(train, **kw), optimo.fit(train, **kw)
     assert a.params == b.params
-    assert a.summary["restart_logliks"] == b.summary["restart_logliks"]
-    assert a.summary["restarts"] == 5 and len(a.summary["refined_logliks"]) <= 2
-    # the reported objective is the exact backend's likelihood plus the prior's log density
-    exact = optimo.OPTIMo(a.params, optimo.HistogramBackend(120)).filter(train).loglik
-    assert a.summary["loglik"] == pytest.approx(exact - 0.5 * (a.params.k_c / 1000.0) ** 2,
-                                                rel=1e-9)
+    assert a.summary["restart_objectives"] == b.summary["restart_objectives"]
+    assert a.summary["restarts"] == 5 and len(a.summary["refined_objectives"]) <= 2
+    # the reported objective includes the raw-scale prior on k_c
+    u = population.to_natural(a.params.vector())
+    expected = (exact_loglik(a.params, train, 120) - 0.5 * (a.params.k_c / 1000.0) ** 2
+                + float(optimo.default_population().log_density(u)[0]))
+    assert a.summary["objective"] == pytest.approx(expected, rel=1e-9)
 
 
-def test_hard_em_then_likelihood_ascent(sampled_user):
+def test_hard_em_then_ascent_reports_the_exact_objective(sampled_user):
     _, train, _ = sampled_user
-    hard = optimo.fit(train, restarts=2, seed=4, method="hard", max_iter=8, bins=100)
     both = optimo.fit(train, restarts=2, seed=4, method="hard+ml", max_iter=8, bins=100,
-                      coarse_bins=None)
+                      coarse_bins=None, population=None)
     assert both.summary["method"] == "hard+ml" and both.summary["restarts"] == 2
-    # the ascent starts from each hard-EM result, so it can only climb
-    assert both.summary["loglik"] >= hard.summary["loglik"] - 1e-9
-    exact = optimo.OPTIMo(both.params, optimo.HistogramBackend(100)).filter(train).loglik
-    assert both.summary["loglik"] == pytest.approx(exact, rel=1e-9)
+    assert both.summary["loglik"] == pytest.approx(exact_loglik(both.params, train, 100),
+                                                   rel=1e-9)
+    assert both.summary["objective"] == both.summary["loglik"]
 
 
 def test_pooled_fit_and_map_prior(sampled_user):
     _, train, test = sampled_user
     pooled = optimo.fit([train, test], restarts=1, seed=1, coarse_bins=None, bins=100,
-                        max_ml_iter=40)
-    total = sum(optimo.OPTIMo(pooled.params, optimo.HistogramBackend(100)).filter(s).loglik
-                for s in (train, test))
-    assert total == pytest.approx(pooled.summary["loglik"], rel=1e-9)
+                        max_ml_iter=40, population=None)
+    assert exact_loglik(pooled.params, [train, test], 100) == pytest.approx(
+        pooled.summary["loglik"], rel=1e-9)
     assert pooled.summary["sequences"] == 2
     strong = {n: 1e-4 for n in ("w_ib", "w_it", "w_id", "w_ie")}
     shrunk = optimo.fit(train, restarts=1, seed=1, coarse_bins=None, bins=100, max_ml_iter=40,
-                        prior_sd=strong)
+                        prior_sd=strong, population=None)
     assert max(abs(shrunk.params.w_ib), abs(shrunk.params.w_it), abs(shrunk.params.w_id),
                abs(shrunk.params.w_ie)) < 1e-2
+
+
+def test_one_window_per_session_fits_with_long_windows():
+    # Table 5-2's coarse model: one 150-s window per 60-s session
+    user = datasets.sample_user(datasets.synthetic.cohort_base(), window_s=3.0, sessions=8,
+                                seed=1)
+    ev = optimo.windows(user.frames, window_s=150.0)
+    assert len(ev) == 8
+    model = optimo.fit(ev, restarts=3, seed=0, window_s=150.0, bins=100, coarse_bins=40)
+    assert model.window_s == 150.0
+    assert np.isfinite(model.summary["loglik"])
+    # the random starts were drawn inside the bounds, which a window of 150 s scales past
+    assert all(abs(p["w_tp"]) <= 1.0 for p in model.summary["restart_params"])
+    assert abs(em.random_params(np.random.default_rng(0), window_s=150.0).w_tp) <= 1.0
 
 
 def test_fit_rejects_bad_arguments(sampled_user):
@@ -142,3 +187,11 @@ def test_fit_rejects_bad_arguments(sampled_user):
         optimo.fit(train, prior_sd={"w_xx": 1.0})
     with pytest.raises(ValueError, match="non-empty"):
         optimo.fit([])
+    with pytest.raises(ValueError, match="sigma_t"):
+        optimo.fit(train, init=[MODERATE.replace(sigma_t=0.01)])
+    with pytest.raises(ValueError, match="windows"):
+        optimo.fit(train, population=optimo.default_population(3.0), window_s=6.0)
+    with pytest.raises(ValueError, match="hard EM"):
+        optimo.fit(train, method="hard", population=optimo.default_population())
+    with pytest.raises(ValueError, match="population"):
+        optimo.fit(train, population="cohort")

@@ -1,0 +1,429 @@
+"""Personalising OPTIMo: Θ for one user (or one pooled group) under a population (§5.2.3-5.2.4).
+
+:func:`fit` maximises the log posterior
+
+    log P(evidence | Θ) + log N(u(Θ); population mean, population sd)
+
+over the natural coordinates u of :mod:`optimo.population` (``population=None`` drops the second
+term: plain maximum likelihood). A user fitted alone is fitted against
+:func:`~optimo.population.default_population`, a weakly-informative population built from scale
+arguments; a user of a cohort against the population :func:`optimo.fit_cohort` learned.
+
+**Why not maximum likelihood.** With about a hundred windows and five trust reports, the critique
+and intervention factors depend on the trust *change* only relative to their own offsets and
+slopes, so a steeper drift that makes the latent path nearly deterministic given the performance
+scores higher on the training sessions and far worse on held-out ones (see the issue tracker's
+generalisation study and the tests). The population keeps the drift where supervisors' drifts lie.
+
+**How.** The restarts start from draws of the population and climb side by side: their L-BFGS-B
+searches run in lockstep (:mod:`optimo.lockstep`) and each round's points are evaluated together
+by :class:`optimo.batched.BatchedLikelihood`, which gives the exact histogram likelihood and
+gradient for many parameter vectors in one pass (and refuses, for the exact backend to answer, any
+it cannot certify). Every restart first climbs on a coarse histogram; the best distinct results
+climb again on the full one. The thesis's hard EM remains available (``method="hard"``, in
+:mod:`optimo.em`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import optimize
+
+from .batched import BatchedLikelihood
+from .em import _em, loglik_gradient
+from .evidence import Evidence
+from .histogram import HistogramBackend
+from .lockstep import lockstep
+from .model import OPTIMo
+from .params import PERSONAL, Params
+from .population import (
+    NAMES,
+    Population,
+    default_population,
+    from_natural,
+    jacobian,
+    natural_bounds,
+    to_natural,
+)
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Climb:
+    """One restart's ascent: its best point and how it got there."""
+
+    u: np.ndarray           # natural coordinates of the best point
+    value: float            # log posterior there (log-likelihood + log prior)
+    loglik: float           # log-likelihood there
+    iterations: int
+    converged: bool
+    history: tuple[float, ...] = ()
+    #: "" for a climb that ended by itself, else why it was stopped ("trailing", "duplicate")
+    abandoned: str = ""
+
+
+class Objective:
+    """The log posterior of natural points, for a batch of points at once.
+
+    Parameters
+    ----------
+    seqs : sequence of Evidence
+        The evidence (log-likelihoods add up over the sequences).
+    bins : int
+        Histogram bins of the likelihood.
+    sigma_t, sigma_f : float
+        Fixed noise scales.
+    prior : Belief, optional
+        Prior over t_0 of every sequence.
+    population : Population or None
+        The Gaussian over the natural coordinates (None: no prior, maximum likelihood).
+    prior_sd : dict
+        Extra zero-mean Gaussian penalties on named parameters on their own scale.
+    """
+
+    def __init__(self, seqs: Sequence[Evidence], bins: int, sigma_t: float, sigma_f: float,
+                 prior, population: Population | None, prior_sd: dict[str, float]):
+        self.seqs, self.bins, self.prior = list(seqs), int(bins), prior
+        self.template = Params(sigma_t=sigma_t, sigma_f=sigma_f)
+        self.population = population
+        self.prior_sd = np.array([prior_sd.get(n, np.inf) for n in PERSONAL])
+        self.size = len(PERSONAL)
+        self._lik = BatchedLikelihood(self.seqs, bins, sigma_t, sigma_f, prior)
+        self._exact = HistogramBackend(bins=bins)
+
+    def with_bins(self, bins: int) -> Objective:
+        """The same objective on another histogram."""
+        out = object.__new__(Objective)
+        out.__dict__.update(self.__dict__)
+        out.bins = int(bins)
+        out._lik = BatchedLikelihood(self.seqs, bins, self.template.sigma_t,
+                                     self.template.sigma_f, self.prior)
+        out._exact = HistogramBackend(bins=bins)
+        return out
+
+    def params(self, u: np.ndarray) -> Params:
+        return self.template.with_vector(from_natural(u)[:len(PERSONAL)])
+
+    def log_prior(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Log prior density (R,) and its natural gradient (R, n) of natural points (R, n)."""
+        u = np.atleast_2d(u)
+        if self.population is None:
+            value, grad = np.zeros(len(u)), np.zeros_like(u)
+        else:
+            value, grad = self.population.log_density(u)
+        if np.isfinite(self.prior_sd).any():
+            theta = from_natural(u)
+            value = value - 0.5 * np.sum((theta / self.prior_sd) ** 2, axis=1)
+            grad = grad - theta / self.prior_sd**2 * jacobian(u)
+        return value, grad
+
+    def __call__(self, us: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Log posterior (R,), its natural gradient (R, n) and the log-likelihood (R,)."""
+        us = np.atleast_2d(np.asarray(us, dtype=float))
+        thetas = from_natural(us)
+        ll, grad, ok = self._lik(thetas)
+        for n in np.flatnonzero(~ok).tolist():
+            try:
+                ll[n], grad[n] = loglik_gradient(self.seqs, self.template.with_vector(thetas[n]),
+                                                 self._exact, self.prior)
+            except ValueError:   # evidence impossible under these parameters
+                ll[n], grad[n] = -math.inf, 0.0
+        lp, glp = self.log_prior(us)
+        return ll + lp, grad * jacobian(us) + glp, ll
+
+
+def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None = 0, *,
+        population: Population | str | None = "default", window_s: float | None = None,
+        sigma_t: float | None = None, sigma_f: float | None = None, backend=None,
+        init: Sequence[Params] = (), method: str = "ml", max_iter: int = 100,
+        tol_theta: float = 1e-3, tol_loglik: float = 1e-6, max_ml_iter: int = 400,
+        prior_sd: dict[str, float] | None = None, prior=None, bins: int = 300,
+        coarse_bins: int | None = 60, refine: int = 2) -> OPTIMo:
+    """Personalise OPTIMo to one user's evidence (or to a pooled group) under a population.
+
+    Parameters
+    ----------
+    ev : Evidence or sequence of Evidence
+        Training evidence; a sequence fits one Θ to all of them (each starts from ``prior``).
+    restarts : int
+        Number of climbs from starting points drawn from the population (plus one per entry
+        of ``init``).
+    seed : int or None
+        Seed of the ``numpy.random.Generator`` that draws the starting points.
+    population : Population, "default" or None
+        The prior over Θ: ``"default"`` is :func:`~optimo.population.default_population` for
+        the window length; a :class:`~optimo.Population` (e.g. from :func:`optimo.fit_cohort`)
+        personalises a new user against a cohort; None maximises the likelihood alone. The
+        starting points are drawn from it (from the default population when None).
+    window_s : float, optional
+        Window length W of the evidence (the population's if omitted, else 3 s); it scales the
+        default population and is stored in the model.
+    sigma_t, sigma_f : float, optional
+        The fixed noise scales (§5.3.3); the population's if omitted (the thesis's 0.005 and 0.1
+        for the default population).
+    backend : belief backend, optional
+        Backend of the returned model (``HistogramBackend(bins)`` by default). The fit itself
+        always computes exact histogram likelihoods on ``bins`` bins.
+    init : sequence of Params
+        Extra starting points, climbed before the drawn ones; their noise scales must equal the
+        fit's.
+    method : {"ml", "hard", "hard+ml"}
+        ``"ml"`` (default) climbs the log posterior itself with a bounded quasi-Newton method
+        (exact gradient by Fisher's identity). ``"hard"`` is the thesis's hard EM alone
+        (:mod:`optimo.em`; it takes ``prior_sd`` but no population, which then only seeds the
+        starting points). ``"hard+ml"`` runs hard EM first and climbs from its results.
+    max_iter, tol_theta, tol_loglik :
+        Hard EM's iteration cap and convergence tests (see :mod:`optimo.em`).
+    max_ml_iter : int
+        Cap on quasi-Newton iterations of each climb.
+    prior_sd : dict, optional
+        Standard deviations of extra zero-mean Gaussian priors on named parameters, on the
+        parameter's own scale (added to the population's).
+    prior : Belief, optional
+        Prior over t_0 for every sequence (uniform by default).
+    bins : int
+        Histogram bins of the likelihood (the thesis's B = 300).
+    coarse_bins, refine : int
+        Every climb first runs to convergence on a ``coarse_bins`` histogram; the ``refine``
+        best distinct results climb again at ``bins`` and the best of those wins.
+        ``coarse_bins=None`` climbs at ``bins`` throughout.
+
+    Returns
+    -------
+    OPTIMo
+        The winning model; ``model.summary`` holds the log-likelihood, the log prior, every
+        restart's result and parameters, and the parameters that ended on a bound.
+    """
+    seqs = [ev] if isinstance(ev, Evidence) else list(ev)
+    if not seqs or any(not isinstance(s, Evidence) or len(s) == 0 for s in seqs):
+        raise ValueError("ev must be a non-empty Evidence or a non-empty list of them")
+    if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 0 or (
+            restarts == 0 and not init):
+        raise ValueError(f"restarts must be a non-negative integer (> 0 without init), "
+                         f"got {restarts!r}")
+    if max_iter < 1 or max_ml_iter < 1:
+        raise ValueError(f"max_iter and max_ml_iter must be >= 1, got {max_iter}, {max_ml_iter}")
+    if method not in ("hard+ml", "hard", "ml"):
+        raise ValueError(f"method must be 'hard+ml', 'hard' or 'ml', got {method!r}")
+    pop, window_s, sigma_t, sigma_f = resolve_population(population, window_s, sigma_t, sigma_f)
+    if method == "hard" and isinstance(population, Population):
+        raise ValueError("hard EM takes no population; use method='ml' or 'hard+ml'")
+    prior_sd = dict(prior_sd or {})
+    unknown = set(prior_sd) - set(PERSONAL)
+    if unknown or any(not v > 0 for v in prior_sd.values()):
+        raise ValueError(f"prior_sd must map parameter names {PERSONAL} to positive numbers; "
+                         f"got {prior_sd}")
+    for n, p in enumerate(init):
+        if not isinstance(p, Params) or (p.sigma_t, p.sigma_f) != (sigma_t, sigma_f):
+            raise ValueError(f"init[{n}] must be Params with the fit's sigma_t={sigma_t} and "
+                             f"sigma_f={sigma_f}")
+    backend = HistogramBackend(bins=bins) if backend is None else backend
+    rng = np.random.default_rng(seed)
+    seeding = pop if pop is not None else default_population(window_s or 3.0, sigma_t, sigma_f)
+    starts = [to_natural(p.vector()) for p in init]
+    starts += list(seeding.sample(rng, restarts))
+    began = time.perf_counter()
+    staged = method != "hard" and coarse_bins is not None and coarse_bins < bins
+    objective = Objective(seqs, coarse_bins if staged else bins, sigma_t, sigma_f, prior,
+                          None if method == "hard" else pop, prior_sd)
+    if method == "ml":
+        runs = [Climb(u, -math.inf, -math.inf, 0, True) for u in starts]
+    else:
+        runs = [_from_hard(_em(seqs, objective.params(u), HistogramBackend(objective.bins),
+                               max_iter, tol_theta, tol_loglik, prior_sd, prior), objective)
+                for u in starts]
+    if method != "hard":
+        # a coarse stage only has to find the hill that the fine stage will climb
+        tols = {"ftol": 1e-8, "gtol": 1e-3} if staged else {}
+        runs = climb(objective, runs, max_ml_iter, abandon=staged, **tols)
+    for n, run in enumerate(runs):
+        log.info("restart %d/%d: log posterior %.4f after %d iterations%s%s (%d bins)", n + 1,
+                 len(starts), run.value, run.iterations,
+                 "" if run.converged else " (not converged)",
+                 f" (abandoned: {run.abandoned})" if run.abandoned else "", objective.bins)
+    first = runs
+    if staged:
+        order = np.argsort([-r.value for r in first], kind="stable")
+        chosen: list[Climb] = []
+        for n in order:    # distinct optima only: skip restarts that landed on the same point
+            if first[n].abandoned == "duplicate":
+                continue
+            if all(abs(first[n].value - c.value) > 1e-3 for c in chosen):
+                chosen.append(first[n])
+            if len(chosen) == refine:
+                break
+        objective = objective.with_bins(bins)
+        # the candidates start on their hills, so one still 5 nats behind after 40
+        # evaluations is on a lower one
+        runs = climb(objective, [Climb(r.u, -math.inf, -math.inf, r.iterations, False)
+                                 for r in chosen], max_ml_iter, abandon=True, late=(40, 5.0))
+        for run in runs:
+            log.info("refined at %d bins: log posterior %.4f", bins, run.value)
+    best = max(runs, key=lambda r: r.value)
+    params = objective.params(best.u)
+    summary = {
+        "method": method + ("+MAP" if prior_sd else ""),
+        "population": "none" if pop is None or method == "hard" else pop.source,
+        "loglik": float(best.loglik),
+        "log_prior": float(best.value - best.loglik),
+        "objective": float(best.value),
+        "steps": int(sum(len(s) for s in seqs)),
+        "sequences": len(seqs),
+        "restarts": len(starts),
+        "restart_objectives": [float(r.value) for r in first],
+        "restart_params": [objective.params(r.u).as_dict() for r in first],
+        "refined_objectives": [float(r.value) for r in runs] if staged else [],
+        "iterations": best.iterations,
+        "converged": best.converged,
+        "on_bounds": on_bounds(best.u),
+        "seconds": time.perf_counter() - began,
+        "prior_sd": prior_sd,
+        "bins": bins,
+    }
+    if summary["on_bounds"]:
+        log.warning("the fit ended on the bounds of %s", summary["on_bounds"])
+    return OPTIMo(params, backend, window_s, summary)
+
+
+def resolve_population(population, window_s, sigma_t, sigma_f):
+    """The population a fit uses and the window and noise scales that go with it."""
+    if isinstance(population, str):
+        if population != "default":
+            raise ValueError(f"population must be a Population, 'default' or None, got "
+                             f"{population!r}")
+        window_s = 3.0 if window_s is None else window_s
+        sigma_t = 0.005 if sigma_t is None else sigma_t
+        sigma_f = 0.1 if sigma_f is None else sigma_f
+        return default_population(window_s, sigma_t, sigma_f), window_s, sigma_t, sigma_f
+    if population is None:
+        return (None, window_s, 0.005 if sigma_t is None else sigma_t,
+                0.1 if sigma_f is None else sigma_f)
+    if not isinstance(population, Population):
+        raise ValueError(f"population must be a Population, 'default' or None, got "
+                         f"{type(population).__name__}")
+    if window_s is not None and not math.isclose(window_s, population.window_s, rel_tol=1e-9):
+        raise ValueError(f"the population describes {population.window_s:g}-s windows, not "
+                         f"window_s={window_s:g}")
+    sigma_t = population.sigma_t if sigma_t is None else sigma_t
+    sigma_f = population.sigma_f if sigma_f is None else sigma_f
+    return population, population.window_s, sigma_t, sigma_f
+
+
+def on_bounds(u: np.ndarray, margin: float = 1e-6) -> list[str]:
+    """Names of the natural coordinates within ``margin`` of their bounds."""
+    lo, hi = natural_bounds(len(u))
+    span = hi - lo
+    near = (u - lo < margin * span) | (hi - u < margin * span)
+    return [NAMES[j] for j in np.flatnonzero(near)]
+
+
+def _from_hard(run, objective: Objective) -> Climb:
+    u = to_natural(run.params.vector())
+    return Climb(u, run.loglik, run.loglik, run.iterations, run.converged, run.history)
+
+
+class _Abandon(Exception):
+    """Raised inside the objective to stop a restart that cannot win; args[0] says why."""
+
+
+def climb(objective: Objective, runs: Sequence[Climb], max_iter: int, abandon: bool = False,
+          **tols) -> list[Climb]:
+    """Ascend the log posterior from every run at once, their evaluations batched.
+
+    The restarts' L-BFGS-B searches run in lockstep (:func:`optimo.lockstep.lockstep`); each
+    round evaluates all their points in one call of ``objective``. With ``abandon``, a restart
+    learns each round the best value of the others and the optima already reached, so it can
+    stop a climb it cannot win (see :func:`_ascend`).
+    """
+    best = [r.value for r in runs]
+    finished: dict[int, Climb] = {}
+
+    def evaluate(live, points):
+        value, grad, ll = objective(np.stack(points))
+        for n, r in enumerate(live):
+            best[r] = max(best[r], value[n])
+        replies = []
+        for n, r in enumerate(live):
+            if not abandon:
+                replies.append((value[n], grad[n], ll[n], -math.inf, []))
+                continue
+            leader = max((b for m, b in enumerate(best) if m != r), default=-math.inf)
+            # optima reached: finished converged restarts, and (to break ties) live ones
+            # listed earlier
+            known = [f.value for f in finished.values() if f.converged]
+            known += [best[m] for m in live if m < r]
+            replies.append((value[n], grad[n], ll[n], leader, known))
+        return replies
+
+    def search(n):
+        def run(request):
+            out = _ascend(request, runs[n], max_iter, **tols)
+            finished[n] = out
+            return out
+        return run
+
+    return lockstep([search(n) for n in range(len(runs))], evaluate)
+
+
+def _ascend(request, run: Climb, max_iter: int, patience: int = 40, margin: float = 20.0,
+            ftol: float = 1e-10, gtol: float = 1e-5, maxcor: int = 30,
+            late: tuple[int, float] = (80, 5.0)) -> Climb:
+    """Bounded quasi-Newton ascent of the log posterior from ``run.u`` (natural coordinates).
+
+    ``request(u)`` returns (log posterior, its gradient, log-likelihood, the leader, the known
+    optima). A restart that after ``patience`` evaluations still trails the leader (the best
+    value of the other restarts) by more than ``margin`` nats, or after ``late[0]`` evaluations
+    by more than ``late[1]``, is abandoned: it is climbing a hill it cannot win on. (On sampled
+    users, the restarts that ended best trailed by up to 20 nats after 30 evaluations but by
+    at most 3.2 after 60.) So is one that has crept (less than 0.05 nats in 10 evaluations)
+    to within 0.05 nats of a known optimum: it is finishing a climb that another restart
+    already made.
+    """
+    lo, hi = natural_bounds(len(run.u))
+    history = list(run.history)
+    best = [run.value, run.u, run.loglik]
+    start = len(history)
+    trail: list[float] = []
+
+    def objective(z):
+        value, g, ll, leader, known = request(z)
+        if not np.isfinite(value):       # evidence impossible under these parameters
+            return 1e300, np.zeros_like(z)
+        history.append(value)
+        if value > best[0]:
+            best[:] = [value, z.copy(), ll]
+        spent = len(history) - start
+        if (spent >= patience and best[0] < leader - margin) or (
+                spent >= late[0] and best[0] < leader - late[1]):
+            raise _Abandon("trailing")
+        trail.append(best[0])
+        if len(trail) > 10 and trail[-1] - trail[-11] < 0.05 and any(
+                abs(best[0] - other) < 0.05 for other in known):
+            raise _Abandon("duplicate")
+        return -value, -g
+
+    z0 = np.clip(run.u, lo, hi)
+    try:
+        res = optimize.minimize(objective, z0, jac=True, method="L-BFGS-B",
+                                bounds=list(zip(lo, hi)),
+                                options={"maxiter": max_iter, "ftol": ftol, "gtol": gtol,
+                                         "maxcor": maxcor})
+    except _Abandon as why:
+        log.info("restart abandoned (%s) at log posterior %.2f", why.args[0], best[0])
+        return Climb(best[1], best[0], best[2], run.iterations + len(history) - start, False,
+                     tuple(history), why.args[0])
+    if best[1] is None or not np.isfinite(best[0]):
+        return Climb(z0, -math.inf, -math.inf, run.iterations + int(res.nit), False,
+                     tuple(history))
+    return Climb(best[1], best[0], best[2], run.iterations + int(res.nit), bool(res.success),
+                 tuple(history))
+
+
+__all__ = ["Climb", "Objective", "climb", "fit", "resolve_population"]

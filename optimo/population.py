@@ -1,0 +1,316 @@
+"""Populations: a Gaussian over OPTIMo's parameters Θ on a natural scale (§5.2.3, §7.2).
+
+One user's training sessions hold about a hundred windows and a handful of trust reports, which
+cannot pin down ten weights: a maximum-likelihood Θ steepens the trust drift until the latent path
+is nearly determined by the performance, and that drift carries held-out predictions to the wrong
+end of [0, 1]. A population says what Θ looks like across supervisors, so that a user's own data
+only has to say how they differ.
+
+**The natural scale.** Each parameter is mapped to an unbounded coordinate u on which a Gaussian
+is a sensible description of a group of people, and on which the fits climb:
+
+* drift weights ``w_tb, w_tp, w_td`` (eq 5.1): linear, u = w / 0.001; a drift of 0.001 per window
+  is the unit;
+* intervention weights ``w_ib, w_it, w_ie`` (eq 5.2): u = asinh(w), and ``w_id`` u = asinh(w / 10):
+  linear near zero and logarithmic in the magnitude beyond, with either sign allowed (a signed
+  log-magnitude that does not force the sign the CPD's semantics suggest); a logistic weight of 5
+  and one of 50 differ as much as 50 and 500;
+* critique offset and steepness ``o_c, k_c`` (eq 5.3): u = log(value);
+* misclick rate ``b_c`` in (0, 1/3): u = logit(3 b_c), so a fitted rate never reaches 0, where a
+  critique that occurs would have probability 0;
+* noise scales ``sigma_t, sigma_f`` (eqs 5.1, 5.4), when they are fitted: u = log(sigma).
+
+A :class:`Population` is a mean and a standard deviation per natural coordinate (independent
+coordinates), the window length W it describes, and the noise scales its users share.
+
+**The default population** (:func:`default_population`) is what a single user is fitted against
+when no cohort is at hand. It is built from scale arguments and from what the thesis reports, never
+from evaluation data:
+
+* trust rises under good performance and falls under failures by about 0.1 per minute of steady
+  performance (Table 5-1 has +0.13 and -0.18): per 3-s window w_tb = -0.005, w_tp = +0.01,
+  w_td = 0, each with a standard deviation of 0.01, so drifts beyond about 0.025 per window (trust
+  crossing half its range within a minute) are improbable;
+* interventions become likelier as trust falls: a logit of +2 at t = 0 falling to -2 at t = 1
+  (w_ib = 2, w_it = -4), made likelier by a drop in trust (w_id = -50) and by an external cause
+  (w_ie = 1); two natural units of spread each, which admits Table 5-1's w_ib = 131 and
+  w_id = -9887 at about two standard deviations;
+* a critique registers a trust change beyond o_c = 0.001 with steepness k_c = 300 (a change of
+  0.01 is then nearly certain to be critiqued), spread by factors of e^2 and e^1.5;
+  misclicks have b_c = 0.02 (between 0.001 and 0.26 at two standard deviations).
+
+Trust moves per unit time, so for a window of W seconds the drift weights and o_c are multiplied
+by W / 3 and w_id and k_c divided by it (a change over a longer window is larger).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy.special import expit, logit
+
+from .params import BOUNDS, PERSONAL, Params
+
+FORMAT = "optimo-population"
+FORMAT_VERSION = 1
+#: The noise scales, which a fit may estimate alongside Θ (in this order after PERSONAL).
+NOISE = ("sigma_t", "sigma_f")
+NAMES = PERSONAL + NOISE
+
+# (kind, reference scale) of each coordinate's natural transform
+_KIND = {
+    "w_tb": ("linear", 1e-3), "w_tp": ("linear", 1e-3), "w_td": ("linear", 1e-3),
+    "w_ib": ("asinh", 1.0), "w_it": ("asinh", 1.0), "w_id": ("asinh", 10.0),
+    "w_ie": ("asinh", 1.0), "o_c": ("log", 1.0), "k_c": ("log", 1.0), "b_c": ("logit3", 1.0),
+    "sigma_t": ("log", 1.0), "sigma_f": ("log", 1.0),
+}
+#: Smallest positive values of the log-scaled parameters a fit may reach (0 is approached, not met).
+_FLOOR = {"o_c": 1e-9, "k_c": 1e-3, "sigma_t": 1e-4, "sigma_f": 1e-3}
+_CEIL = {"sigma_t": 1.0, "sigma_f": 1.0}
+_LOGIT_RANGE = 30.0        # b_c in [sigmoid(-30) / 3, sigmoid(30) / 3] = [3e-14, 1/3 - 3e-14]
+
+_KINDS = np.array([_KIND[n][0] for n in NAMES])
+_REF = np.array([_KIND[n][1] for n in NAMES])
+# what from_natural keeps its values inside: BOUNDS, with the floors of the log scales
+_THETA_LO = np.array([max(BOUNDS.get(n, (0.0,))[0], _FLOOR.get(n, -math.inf)) for n in NAMES])
+_THETA_HI = np.array([BOUNDS.get(n, (None, _CEIL.get(n)))[1] for n in NAMES])
+
+
+def to_natural(theta: np.ndarray) -> np.ndarray:
+    """Parameters (..., n) in :data:`NAMES` order (n = 10 or 12) on their natural scale."""
+    theta = np.asarray(theta, dtype=float)
+    n = theta.shape[-1]
+    kind, ref = _KINDS[:n], _REF[:n]
+    floor = np.array([_FLOOR.get(name, 0.0) for name in NAMES[:n]])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.where(kind == "linear", theta / ref, 0.0)
+        out = np.where(kind == "asinh", np.arcsinh(theta / ref), out)
+        out = np.where(kind == "log", np.log(np.maximum(theta, floor) / ref), out)
+        b = np.clip(3.0 * theta, expit(-_LOGIT_RANGE), expit(_LOGIT_RANGE))
+        out = np.where(kind == "logit3", logit(b), out)
+    return out
+
+
+def from_natural(u: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`to_natural`, kept inside :data:`~optimo.BOUNDS`."""
+    u = np.asarray(u, dtype=float)
+    n = u.shape[-1]
+    kind, ref = _KINDS[:n], _REF[:n]
+    with np.errstate(over="ignore"):
+        out = np.where(kind == "linear", u * ref, 0.0)
+        out = np.where(kind == "asinh", np.sinh(np.where(kind == "asinh", u, 0.0)) * ref, out)
+        out = np.where(kind == "log", np.exp(np.where(kind == "log", u, 0.0)) * ref, out)
+        out = np.where(kind == "logit3", expit(u) / 3.0, out)
+    return np.clip(out, _THETA_LO[:n], _THETA_HI[:n])
+
+
+def jacobian(u: np.ndarray) -> np.ndarray:
+    """d theta / d u, elementwise (..., n): the chain rule from Θ-gradients to natural ones."""
+    u = np.asarray(u, dtype=float)
+    n = u.shape[-1]
+    kind, ref = _KINDS[:n], _REF[:n]
+    out = np.where(kind == "linear", ref, 0.0)
+    out = np.where(kind == "asinh", np.cosh(np.where(kind == "asinh", u, 0.0)) * ref, out)
+    out = np.where(kind == "log", np.exp(np.where(kind == "log", u, 0.0)) * ref, out)
+    s = expit(u)
+    return np.where(kind == "logit3", s * (1.0 - s) / 3.0, out)
+
+
+def natural_bounds(n: int = len(PERSONAL)) -> tuple[np.ndarray, np.ndarray]:
+    """Lowest and highest natural coordinate of each of the first ``n`` parameters."""
+    lo, hi = np.empty(n), np.empty(n)
+    for j, name in enumerate(NAMES[:n]):
+        kind, ref = _KIND[name]
+        a, b = BOUNDS.get(name, (_FLOOR.get(name, 0.0), _CEIL.get(name, 1.0)))
+        if kind == "linear":
+            lo[j], hi[j] = a / ref, b / ref
+        elif kind == "asinh":
+            lo[j], hi[j] = math.asinh(a / ref), math.asinh(b / ref)
+        elif kind == "log":
+            lo[j], hi[j] = math.log(max(a, _FLOOR[name]) / ref), math.log(b / ref)
+        else:
+            lo[j], hi[j] = -_LOGIT_RANGE, _LOGIT_RANGE
+    return lo, hi
+
+
+@dataclass(frozen=True, eq=False)
+class Population:
+    """A Gaussian over the natural coordinates of Θ (and of the noise scales).
+
+    Attributes
+    ----------
+    mean, sd : (12,) float arrays
+        Mean and standard deviation of each natural coordinate, in :data:`NAMES` order
+        (the ten of :data:`~optimo.PERSONAL`, then ``sigma_t`` and ``sigma_f``).
+    window_s : float
+        Window length W (seconds) the population describes.
+    sigma_t, sigma_f : float
+        The noise scales its users share (used whenever a fit keeps them fixed).
+    users : int
+        Number of users it was learned from (0 for a population built by hand).
+    source : str
+        ``"default"``, ``"cohort"`` or ``"custom"``.
+    summary : dict
+        How it was learned (filled by :func:`optimo.fit_cohort`).
+    """
+
+    mean: np.ndarray
+    sd: np.ndarray
+    window_s: float = 3.0
+    sigma_t: float = 0.005
+    sigma_f: float = 0.1
+    users: int = 0
+    source: str = "custom"
+    summary: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in ("mean", "sd"):
+            arr = np.array(getattr(self, name), dtype=float)
+            if arr.shape != (len(NAMES),) or not np.all(np.isfinite(arr)):
+                raise ValueError(f"population {name} must be {len(NAMES)} finite numbers (one "
+                                 f"per parameter of {NAMES}), got {arr!r}")
+            arr.flags.writeable = False
+            object.__setattr__(self, name, arr)
+        if np.any(self.sd <= 0):
+            bad = [n for n, s in zip(NAMES, self.sd) if s <= 0]
+            raise ValueError(f"population sd must be > 0; not so for {bad}")
+        for name in ("window_s", "sigma_t", "sigma_f"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float, np.floating)) and math.isfinite(value)
+                    and value > 0):
+                raise ValueError(f"population {name} must be a positive number, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        object.__setattr__(self, "users", int(self.users))
+
+    # the distribution ------------------------------------------------------------------------
+
+    def centre(self) -> Params:
+        """The parameters at the population mean, with the population's noise scales."""
+        theta = from_natural(self.mean)
+        return Params(**dict(zip(PERSONAL, theta[:len(PERSONAL)].tolist())),
+                      sigma_t=self.sigma_t, sigma_f=self.sigma_f)
+
+    def log_density(self, u: np.ndarray, free: np.ndarray | None = None):
+        """Gaussian log density (constants included) and its gradient at natural points ``u``.
+
+        ``u`` is (..., n) for the first n coordinates; ``free`` (n,) marks the coordinates the
+        density covers (the others, e.g. fixed noise scales, contribute nothing).
+        """
+        u = np.asarray(u, dtype=float)
+        n = u.shape[-1]
+        mask = np.ones(n, dtype=bool) if free is None else np.asarray(free, dtype=bool)
+        mean, sd = self.mean[:n], self.sd[:n]
+        z = (u - mean) / sd
+        terms = np.where(mask, -0.5 * z * z - np.log(sd) - 0.5 * math.log(2 * math.pi), 0.0)
+        return terms.sum(axis=-1), np.where(mask, -z / sd, 0.0)
+
+    def sample(self, rng: np.random.Generator, n: int, size: int = len(PERSONAL)) -> np.ndarray:
+        """``n`` draws of the first ``size`` natural coordinates, kept inside the bounds."""
+        lo, hi = natural_bounds(size)
+        u = self.mean[:size] + self.sd[:size] * rng.standard_normal((n, size))
+        return np.clip(u, lo, hi)
+
+    def widened(self, factor: float) -> Population:
+        """The same population with every standard deviation multiplied by ``factor``."""
+        if not (math.isfinite(factor) and factor > 0):
+            raise ValueError(f"factor must be a positive number, got {factor!r}")
+        return Population(self.mean, self.sd * factor, self.window_s, self.sigma_t,
+                          self.sigma_f, self.users, self.source, dict(self.summary))
+
+    def describe(self) -> pd.DataFrame:
+        """One row per parameter: the centre and the central 95 % range on the parameter's own
+        scale, and the natural mean and sd (for a methods section)."""
+        lo = from_natural(self.mean - 1.96 * self.sd)
+        hi = from_natural(self.mean + 1.96 * self.sd)
+        mid = from_natural(self.mean)
+        rows = [{"parameter": n, "scale": _KIND[n][0], "centre": mid[j], "low95": lo[j],
+                 "high95": hi[j], "natural_mean": self.mean[j], "natural_sd": self.sd[j]}
+                for j, n in enumerate(PERSONAL)]
+        return pd.DataFrame(rows).set_index("parameter")
+
+    def __repr__(self) -> str:
+        c = self.centre()
+        core = ", ".join(f"{n}={getattr(c, n):.3g}" for n in PERSONAL)
+        return (f"Population({self.source}, {self.users} users, W={self.window_s:g} s; "
+                f"centre {core})")
+
+    # persistence -------------------------------------------------------------------------------
+
+    def to_dict(self) -> dict:
+        return {
+            "format": FORMAT, "version": FORMAT_VERSION,
+            "names": list(NAMES),
+            "scales": {n: _KIND[n][0] for n in NAMES},
+            "mean": self.mean.tolist(), "sd": self.sd.tolist(),
+            "window_s": self.window_s, "sigma_t": self.sigma_t, "sigma_f": self.sigma_f,
+            "users": self.users, "source": self.source, "summary": self.summary,
+        }
+
+    def save(self, path: str | Path) -> None:
+        """Write the population as JSON (format name and version, natural-scale mean and sd)."""
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2, default=_jsonable) + "\n")
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Population:
+        if not isinstance(data, dict) or data.get("format") != FORMAT:
+            raise ValueError(f"format must be {FORMAT!r}")
+        if data.get("version") != FORMAT_VERSION:
+            raise ValueError(f"format version {data.get('version')!r} is not supported "
+                             f"(this package reads version {FORMAT_VERSION})")
+        if list(data.get("names", [])) != list(NAMES):
+            raise ValueError(f"names must be {list(NAMES)}")
+        scales = data.get("scales", {})
+        if any(scales.get(n) != _KIND[n][0] for n in NAMES):
+            raise ValueError("the file's natural scales differ from this package's")
+        return cls(np.array(data["mean"], dtype=float), np.array(data["sd"], dtype=float),
+                   data["window_s"], data["sigma_t"], data["sigma_f"], data.get("users", 0),
+                   data.get("source", "custom"), data.get("summary") or {})
+
+    @classmethod
+    def load(cls, path: str | Path) -> Population:
+        """Read a population written by :meth:`save`; a malformed file raises ``ValueError``."""
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}: not valid JSON ({exc})") from None
+        try:
+            return cls.from_dict(data)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"{path}: not a usable OPTIMo population file: {exc}") from None
+
+
+def _jsonable(x):
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"cannot store {type(x).__name__} in a population file")
+
+
+def default_population(window_s: float = 3.0, sigma_t: float = 0.005,
+                       sigma_f: float = 0.1) -> Population:
+    """The weakly-informative population of the module docstring, for windows of ``window_s``."""
+    if not (isinstance(window_s, (int, float)) and math.isfinite(window_s) and window_s > 0):
+        raise ValueError(f"window_s must be a positive number of seconds, got {window_s!r}")
+    per = window_s / 3.0
+    drift_hi = BOUNDS["w_tb"][1]
+    centre = {
+        "w_tb": max(-0.005 * per, -drift_hi / 2), "w_tp": min(0.01 * per, drift_hi / 2),
+        "w_td": 0.0, "w_ib": 2.0, "w_it": -4.0, "w_id": -50.0 / per, "w_ie": 1.0,
+        "o_c": 0.001 * per, "k_c": 300.0 / per, "b_c": 0.02,
+        "sigma_t": sigma_t, "sigma_f": sigma_f,
+    }
+    mean = to_natural(np.array([centre[n] for n in NAMES]))
+    drift_sd = min(0.01 * per, drift_hi / 2) / _REF[0]
+    sd = np.array([drift_sd, drift_sd, drift_sd, 2.0, 2.0, 2.0, 2.0, 2.0, 1.5, 2.0, 1.0, 1.0])
+    return Population(mean, sd, window_s, sigma_t, sigma_f, 0, "default")
+
+
+__all__ = ["NAMES", "NOISE", "Population", "default_population", "from_natural", "jacobian",
+           "natural_bounds", "to_natural"]
