@@ -65,10 +65,14 @@ def _numbers_from_text(col: pd.Series) -> pd.Series:
     return pd.Series(values, index=col.index, name=col.name, dtype=object)
 
 
+#: Added to a problem that names rows: data row r of a CSV file is line r + 2 (after the header).
+ROW_TO_LINE = " (row r is line r + 2 of the file)"
+
+
 def _in_file_terms(path: str, problem: SchemaError) -> SchemaError:
     """The problem with the path in front, and how data rows map to file lines where it names
     rows."""
-    where = " (row r is line r + 2 of the file)" if problem.rows else ""
+    where = ROW_TO_LINE if problem.rows else ""
     return SchemaError(f"{path}: {problem}{where}", column=problem.column, rows=problem.rows)
 
 

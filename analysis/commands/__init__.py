@@ -3,4 +3,5 @@
 from . import (
     demo,  # noqa: F401
     simulate,  # noqa: F401
+    validate,  # noqa: F401
 )

@@ -15,18 +15,40 @@ import numpy as np
 import pandas as pd
 
 from ..cli import command
+from .options import integer, number, output_folder
+from .output import staged_folder
+
+#: Length of each synthetic session (s) and its frame rate (frames/s), as sampled below.
+SESSION_S, FPS = 60.0, 10.0
+#: Window lengths the demo accepts (s): a window holds at least 5 frames, and each 60 s
+#: session at least 3 windows (15 training windows for 10 parameters).
+WINDOW_RANGE = (0.5, 20.0)
 
 
 def _args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", default="out/demo", help="output folder (created if missing)")
-    p.add_argument("--users", type=int, default=3, help="synthetic users to sample")
-    p.add_argument("--restarts", type=int, default=6, help="random restarts per fit")
-    p.add_argument("--seed", type=int, default=0, help="seed of the cohort and the restarts")
-    p.add_argument("--window", type=float, default=3.0, help="window length W in seconds")
+    p.add_argument("--out", type=output_folder, default="out/demo",
+                   help="output folder (created if missing)")
+    p.add_argument("--users", type=integer(1, 1000), default=3, help="synthetic users to sample")
+    p.add_argument("--restarts", type=integer(1, 1000), default=6,
+                   help="random restarts per fit")
+    p.add_argument("--seed", type=integer(0), default=0,
+                   help="seed of the cohort and the restarts")
+    lo, hi = WINDOW_RANGE
+    p.add_argument("--window", type=number(lo, hi, why=(
+        f"a window must hold at least {lo * FPS:g} frames at {FPS:g} frames/s, and each "
+        f"{SESSION_S:g} s session at least {SESSION_S / hi:g} windows")), default=3.0,
+        help="window length W in seconds")
 
 
 @command("demo", "fit OPTIMo to a synthetic cohort; write belief plots and metrics")(_args)
 def run(args: argparse.Namespace) -> int:
+    with staged_folder(args.out) as staging:  # all files or none
+        _demo(args, staging)
+    print(f"\nwrote {args.out / 'metrics.csv'}, beliefs_*.png and model_*.json to {args.out}")
+    return 0
+
+
+def _demo(args: argparse.Namespace, out: Path) -> None:
     from tqdm import tqdm
 
     import datasets
@@ -34,11 +56,8 @@ def run(args: argparse.Namespace) -> int:
 
     from ..plots import plot_beliefs
 
-    if args.users < 1 or args.restarts < 1:
-        raise ValueError("--users and --restarts must be at least 1")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    cohort = datasets.sample_cohort(args.users, seed=args.seed, window_s=args.window)
+    cohort = datasets.sample_cohort(args.users, seed=args.seed, window_s=args.window,
+                                    session_s=SESSION_S, fps=FPS)
     rows = []
     for n, user in enumerate(tqdm(cohort, desc="personalising", unit="user")):
         ev = user.evidence
@@ -66,5 +85,3 @@ def run(args: argparse.Namespace) -> int:
     cols = ["user", "model", "train_loglik", "acc_i", "acc_c", "rmse_f", "logloss_i",
             "logloss_c", "crps_f"]
     print(table[cols].to_string(index=False, float_format=lambda v: f"{v:.3f}"))
-    print(f"\nwrote {out / 'metrics.csv'}, beliefs_*.png and model_*.json to {out}")
-    return 0

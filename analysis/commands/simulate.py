@@ -3,39 +3,121 @@
 from __future__ import annotations
 
 import argparse
-import re
+import logging
+import math
+import os
+from pathlib import Path
 
 from ..cli import command
+from .options import input_file, integer, number, output_folder, resolution
+from .output import staged_folder
+
+log = logging.getLogger(__name__)
 
 _MAPS = ("coastline", "highway", "forest_path", "fjord", "snow_ice", "course")
 _APPEARANCES = ("hue", "grayscale", "hue_value")
 
+_MIB = 2.0**20
+# Peak memory of a run beyond the interpreter's own, measured here on coastline (the widest of
+# the terrains) at 160x120 without video: generating the map took 239, 474 and 917 MiB for
+# 150, 300 and 600 s (787, 1575 and 3150 m of route: 0.29 MiB a metre); the task metrics took 41
+# KiB a frame. The constants below add about a third to those slopes.
+_MAP_BYTES_PER_M = 0.4 * _MIB
+_BYTES_PER_FRAME = 0.06 * _MIB
+# The camera image, the tracker's planes and the two display panes of 3x the camera size: about
+# 100 bytes per camera pixel, a frame at a time.
+_BYTES_PER_CAMERA_PIXEL = 100.0
+# Forward speed (m/s) of the frontal camera's ground robot in hardware.sim.run.simulate (the
+# aerial vehicle flies at VehicleParams' default); the route is 5 % longer than the distance.
+_FRONTAL_SPEED = 1.5
 
-def _resolution(text: str) -> tuple[int, int]:
-    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
-    if not m:
-        raise argparse.ArgumentTypeError(f"resolution must look like 160x120, got {text!r}")
-    return int(m.group(1)), int(m.group(2))
+
+def _vehicle(camera: str) -> tuple[float, float]:
+    """Forward speed (m/s) and frame interval (s) of the vehicle ``simulate`` flies."""
+    from hardware.sim.vehicle import VehicleParams
+
+    default = VehicleParams()
+    return (_FRONTAL_SPEED if camera == "frontal" else default.speed), default.dt
 
 
 def _args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--map", default="coastline", choices=_MAPS,
-                   help="generated terrain to fly (default: coastline)")
-    p.add_argument("--seconds", type=float, default=60.0, help="simulated duration (default 60)")
-    p.add_argument("--out", default="out/simulate", help="output folder")
-    p.add_argument("--seed", type=int, default=0, help="terrain seed (default 0)")
-    p.add_argument("--resolution", type=_resolution, default=(160, 120),
-                   help="camera resolution WxH (default 160x120)")
+    p.add_argument("--map", default="coastline", choices=_MAPS, help="generated terrain to fly")
+    p.add_argument("--seconds", type=number(0.0, low_open=True), default=60.0,
+                   help="simulated duration in seconds")
+    p.add_argument("--out", type=output_folder, default="out/simulate", help="output folder")
+    p.add_argument("--seed", type=integer(0), default=0, help="terrain seed")
+    p.add_argument("--resolution", type=resolution, default="160x120",
+                   help="camera resolution WxH")
     p.add_argument("--camera", choices=("downward", "frontal"), default="downward",
                    help="downward aerial camera or frontal ground-robot camera")
     p.add_argument("--appearance", choices=_APPEARANCES, default=None,
                    help="force the tracker's appearance type (default: the one that suits "
                         "each terrain)")
-    p.add_argument("--image", default=None,
+    p.add_argument("--image", type=input_file, default=None,
                    help="fly a map image of your own (PNG/JPEG) instead of --map")
-    p.add_argument("--polylines", default=None,
+    p.add_argument("--polylines", type=input_file, default=None,
                    help="JSON with scale and ground truth for --image")
     p.add_argument("--no-video", action="store_true", help="skip the MP4")
+
+
+def memory_needed(seconds: float, camera: str, size: tuple[int, int],
+                  generated_map: bool = True) -> float:
+    """Bytes a run is expected to need at most, beyond the interpreter (see the constants)."""
+    speed, dt = _vehicle(camera)
+    route_m = max(40.0, 1.05 * speed * seconds) if generated_map else 0.0
+    return (_MAP_BYTES_PER_M * route_m + _BYTES_PER_FRAME * seconds / dt
+            + _BYTES_PER_CAMERA_PIXEL * size[0] * size[1])
+
+
+def _bytes_per_second(camera: str, generated_map: bool) -> float:
+    """Growth of :func:`memory_needed` per simulated second (beyond the shortest route)."""
+    speed, dt = _vehicle(camera)
+    return (_MAP_BYTES_PER_M * 1.05 * speed if generated_map else 0.0) + _BYTES_PER_FRAME / dt
+
+
+def available_memory() -> float | None:
+    """Bytes the system can still give this process (MemAvailable), or None if unknown."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024.0
+    except OSError:
+        pass
+    try:
+        return float(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _size(n_bytes: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if n_bytes < 1024.0 or unit == "PiB":
+            return f"{n_bytes:.3g} {unit}" if unit != "B" else f"{n_bytes:.0f} B"
+        n_bytes /= 1024.0
+    raise AssertionError  # pragma: no cover
+
+
+def check_fits(seconds: float, camera: str, size: tuple[int, int], generated_map: bool,
+               available: float | None) -> None:
+    """Raise ValueError, in terms of ``--seconds``, when a run would not fit in memory."""
+    if available is None:
+        log.info("free memory unknown; not checking whether %g s fit", seconds)
+        return
+    need = memory_needed(seconds, camera, size, generated_map)
+    if need <= available:
+        return
+    fixed = _BYTES_PER_CAMERA_PIXEL * size[0] * size[1]
+    per_second = _bytes_per_second(camera, generated_map)
+    settings = f"{camera} camera, {size[0]}x{size[1]}"
+    if fixed >= available:
+        raise ValueError(f"--resolution {size[0]}x{size[1]} needs about {_size(fixed)} of "
+                         f"memory per frame, but {_size(available)} is available")
+    most = math.floor((available - fixed) / per_second)
+    raise ValueError(f"--seconds {seconds:g} needs about {_size(need)} of memory ({settings}: "
+                     f"about {_size(per_second)} per simulated second for the generated map and "
+                     f"the per-frame records), but {_size(available)} is available: at most "
+                     f"{most} s at these settings")
 
 
 @command("simulate", "fly the boundary tracker autonomously over a simulated terrain; write "
@@ -48,19 +130,21 @@ def run(args: argparse.Namespace) -> int:
 
     if (args.image is None) != (args.polylines is None):
         raise ValueError("--image and --polylines go together")
+    check_fits(args.seconds, args.camera, args.resolution, args.image is None,
+               available_memory())
     map_ = maps.load_map(args.image, args.polylines) if args.image else None
-    if args.seconds <= 0:
-        raise ValueError(f"--seconds must be positive, got {args.seconds}")
-    with tqdm(total=None, unit="frame", desc=f"simulate {args.map}", leave=False) as bar:
-        def progress(done: int, total: int) -> None:
-            if bar.total is None:
-                bar.total = total
+    total = math.floor(args.seconds / _vehicle(args.camera)[1] + 1e-9)  # as run_session counts
+    name = map_.name if map_ is not None else args.map
+    with staged_folder(args.out) as staging, \
+            tqdm(total=total, unit="frame", desc=f"simulate {name}", leave=False) as bar:
+        def progress(done: int, _total: int) -> None:
             bar.update(done - bar.n)
 
-        result = sim_run.simulate(args.map, args.seconds, args.out, seed=args.seed,
+        result = sim_run.simulate(args.map, args.seconds, staging, seed=args.seed,
                                   resolution=args.resolution, camera=args.camera,
                                   appearance=args.appearance, video=not args.no_video,
                                   map_=map_, progress=progress)
+    files = {kind: Path(args.out) / Path(path).name for kind, path in result.files.items()}
     m = result.metrics
     print(f"{result.map.name} (seed {result.map.seed}), {m.n_frames} frames")
     print(f"  coverage            {m.coverage:.3f}")
@@ -72,6 +156,6 @@ def run(args: argparse.Namespace) -> int:
     if len(result.segment_metrics) > 1:
         cols = ["terrain", "coverage", "mean_distance", "failure_ratio", "n_frames"]
         print(result.segment_metrics[cols].to_string(index=False, float_format="%.3f"))
-    for kind, path in result.files.items():
+    for kind, path in files.items():
         print(f"  {kind:10s} {path}")
     return 0
