@@ -40,8 +40,8 @@ def __getattr__(name):
         from .cohort import fit_cohort
 
         return fit_cohort
-    if name == "evaluate":
-        from .evaluation import evaluate
+    if name in ("evaluate", "evaluate_cohort"):
+        from . import evaluation
 
-        return evaluate
+        return getattr(evaluation, name)
     raise AttributeError(f"module 'optimo' has no attribute {name!r}")
