@@ -50,6 +50,8 @@ APPEARANCE_TYPES = ("hue", "grayscale", "hue_value")
 _FINE = 0.05
 #: spacing of the stored ground-truth and route polylines, metres
 _POLY_STEP = 0.25
+#: shortest route length of one terrain or course segment, metres
+MIN_SEGMENT_M = 20.0
 
 
 # ----------------------------------------------------------------------------------------------
@@ -334,8 +336,11 @@ def _build_guide(rng: np.random.Generator, slopes: Sequence[Callable[[np.ndarray
                             _FINE)
         gk_val = gk(xk)
         if k > 0:
-            # smooth hand-over from the previous family over ``blend`` metres
-            t = np.clip((xk - x0) / blend, 0.0, 1.0)
+            # smooth hand-over from the previous family over ``blend`` metres of x, shortened
+            # on a short segment so the hand-over ends inside it (a segment ends at x no
+            # sooner than 0.4 of its length for the slopes used here, |slope| <= 2); a hand-over
+            # cut off by the next segment would leave a kink in the guide
+            t = np.clip((xk - x0) / min(blend, 0.4 * length), 0.0, 1.0)
             w = t * t * (3 - 2 * t)
             gk_val = (1 - w) * slopes[k - 1](xk) + w * gk_val
         ds = np.sqrt(1.0 + gk_val**2) * _FINE
@@ -676,8 +681,9 @@ def _build(name: str, seed: int, parts: Sequence[tuple[str, float]], metres_per_
     for terrain, length in parts:
         if terrain not in STYLES:
             raise ValueError(f"unknown terrain {terrain!r}; choose from {TERRAINS}")
-        if not (np.isfinite(length) and length >= 20.0):
-            raise ValueError(f"length of {terrain!r} must be at least 20 m, got {length}")
+        if not (np.isfinite(length) and length >= MIN_SEGMENT_M):
+            raise ValueError(f"length of {terrain!r} must be at least {MIN_SEGMENT_M:g} m, "
+                             f"got {length:g}")
     seeds = np.random.SeedSequence(int(seed)).spawn(1 + len(parts))
     rng_guide = np.random.default_rng(seeds[0])
     styles = [STYLES[t] for t, _ in parts]
@@ -809,7 +815,11 @@ def snow_ice(seed: int = 0, length: float = 400.0, metres_per_pixel: float = 0.2
     return _build("snow_ice", seed, [("snow_ice", length)], metres_per_pixel, margin)
 
 
-def course(seed: int = 0, segments: Sequence[str] = ("highway", "forest_path", "coastline"),
+#: terrains of the default course, in travel order (Figure 3-2)
+COURSE_SEGMENTS: tuple[str, ...] = ("highway", "forest_path", "coastline")
+
+
+def course(seed: int = 0, segments: Sequence[str] = COURSE_SEGMENTS,
            segment_length: float | Sequence[float] = 150.0, metres_per_pixel: float = 0.25,
            margin: float = 60.0) -> Map:
     """Several terrains chained along one guide curve, like the study's flight course (§3.3.2).
@@ -849,9 +859,15 @@ def generate(name: str, seed: int = 0, length: float = 400.0,
              metres_per_pixel: float = 0.25, margin: float = 60.0) -> Map:
     """Generate a terrain by name (one of :data:`TERRAINS` or ``"course"``).
 
-    For ``"course"`` the default three segments share ``length`` equally.
+    For ``"course"`` the default three segments share ``length`` equally, so it must be at least
+    three times :data:`MIN_SEGMENT_M`.
     """
     if name == "course":
+        need = len(COURSE_SEGMENTS) * MIN_SEGMENT_M
+        if not (np.isfinite(length) and length >= need):
+            raise ValueError(f"length of a course must be at least {need:g} m (each of its "
+                             f"{len(COURSE_SEGMENTS)} segments at least {MIN_SEGMENT_M:g} m), "
+                             f"got {length:g}")
         return course(seed, segment_length=length / 3.0, metres_per_pixel=metres_per_pixel,
                       margin=margin)
     if name not in _GENERATORS:

@@ -522,6 +522,8 @@ def simulate(map_name: str, seconds: float, out_dir: str | Path, seed: int = 0, 
         raise ValueError(f"camera must be 'downward' or 'frontal', got {camera!r}")
     if map_ is None:
         if length is None:
+            if map_name == "course":
+                _check_course_duration(seconds, vparams.speed)
             length = max(40.0, 1.05 * vparams.speed * seconds)
         map_ = maps_mod.generate(map_name, seed=seed, length=float(length))
     out = Path(out_dir)
@@ -561,6 +563,19 @@ def simulate(map_name: str, seconds: float, out_dir: str | Path, seed: int = 0, 
     }
     files["metrics"].write_text(json.dumps(info, indent=2))
     return replace(result, files=files)
+
+
+def _check_course_duration(seconds: float, speed: float) -> None:
+    """Refuse a course too short for its segments, saying how long a session must be."""
+    n = len(maps_mod.COURSE_SEGMENTS)
+    need_m = n * maps_mod.MIN_SEGMENT_M
+    if 1.05 * speed * seconds < need_m:
+        need_s = math.ceil(need_m / (1.05 * speed) * 10) / 10
+        raise ValueError(f"map 'course' needs seconds >= {need_s:g} at {speed:g} m/s: its route "
+                         f"is what the vehicle flies in that time plus 5 %, and each of its {n} "
+                         f"segments ({', '.join(maps_mod.COURSE_SEGMENTS)}) must be at least "
+                         f"{maps_mod.MIN_SEGMENT_M:g} m long; {seconds:g} s gives "
+                         f"{1.05 * speed * seconds:.0f} m of the {need_m:g} m needed")
 
 
 def _describe_params(tracker_params: ParamsChoice, appearance: str | None,

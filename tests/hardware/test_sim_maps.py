@@ -76,6 +76,23 @@ def test_course_is_deterministic_and_chains_segments():
             assert np.hypot(*(b_[0] - [x, y])) <= 5.0 + 1e-6
 
 
+@pytest.mark.parametrize("seed", range(8))
+def test_shortest_course_segments_hand_over_smoothly(seed):
+    # with 20 m segments the 30 m hand-over between slope families used to be cut off by the
+    # next segment, leaving a kink too sharp for the offset ground truth (seeds 0, 1, 4, 6)
+    m = maps.course(seed=seed, segment_length=20.0)
+    assert [s.terrain for s in m.segments] == ["highway", "forest_path", "coastline"]
+    # turning radius along the route, from the heading change between 1 m chords: wider than
+    # each segment's ground-truth offsets (highway edges 5 m, forest path edges 2 m out) and,
+    # on the coastline, far from a kink
+    pts = m.route[::4]                              # 0.25 m spacing -> 1 m
+    heading = np.unwrap(np.arctan2(*np.diff(pts, axis=0).T[::-1]))
+    radius = 1.0 / np.maximum(np.abs(np.diff(heading)), 1e-12)
+    s = np.arange(1, len(radius) + 1, dtype=float)
+    for sg, need in zip(m.segments, (5.0, 2.0, 1.0)):
+        assert radius[(s >= sg.start) & (s <= sg.end)].min() > need, sg.terrain
+
+
 def test_route_geometry(terrains):
     for name, m in terrains.items():
         assert m.route_length == pytest.approx(LENGTH, abs=0.05), name

@@ -153,3 +153,26 @@ def test_cli_simulate(tmp_path, capsys):
     assert (out / "map.png").is_file() and (out / "frames.csv").is_file()
     assert not (out / "session.mp4").exists()
     assert main(["simulate", "--map", "snow_ice", "--seconds", "-1", "--out", str(out)]) == 2
+
+
+@pytest.mark.parametrize("camera, seconds, need", [("downward", 5.0, 11.5),
+                                                   ("downward", 10.0, 11.5),
+                                                   ("frontal", 30.0, 38.1)])
+def test_too_short_a_course_fails_early_with_the_minimum_duration(tmp_path, camera, seconds,
+                                                                  need):
+    # three segments of at least 20 m, the route 5 % longer than 5 m/s (1.5 m/s frontal) flies
+    speed = 5.0 if camera == "downward" else 1.5
+    assert 1.05 * speed * need >= 60.0 > 1.05 * speed * (need - 0.1)
+    out = tmp_path / "out"
+    with pytest.raises(ValueError, match=rf"course' needs seconds >= {need:g} at {speed:g} m/s"):
+        run.simulate("course", seconds, out, camera=camera, video=False)
+    assert not out.exists()                      # nothing written
+
+
+def test_the_shortest_course_runs_and_reaches_every_segment(tmp_path):
+    res = run.simulate("course", 11.5, tmp_path, video=False)
+    assert res.map.route_length == pytest.approx(60.4, abs=0.1)
+    assert list(res.segment_metrics["terrain"]) == list(maps.COURSE_SEGMENTS)
+    assert set(res.trajectory["segment"]) == {0, 1, 2}
+    with pytest.raises(ValueError, match="course must be at least 60 m"):
+        maps.generate("course", length=59.0)
