@@ -27,14 +27,9 @@ from datasets.synthetic import SyntheticUser
 from optimo.evidence import windows
 from optimo.params import Params
 
-FIELDS = ("p", "i", "e", "c", "f", "start")
-
 
 def assert_evidence_equal(a, b):
-    assert len(a) == len(b)
-    for name in FIELDS:
-        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
-    assert a.session.tolist() == b.session.tolist()
+    pd.testing.assert_frame_equal(a.to_frame(), b.to_frame(), check_exact=True)
 
 
 def brute_trust(frames, prm, fps, break_s):
