@@ -1,0 +1,121 @@
+"""Compiled loops for the histogram backend's windowed steps (numba; optional).
+
+A step of :mod:`optimo.histogram` multiplies the belief over source bins j by the scaled pairwise
+factor of eq 5.5 on each source's window of w destination bins b = start[j] + s, s = 0..w-1:
+
+    m[j, s] = ((R[j] * K[b - j - d_lo]) * Q[j, col[j] + s]) * N[b]
+
+R is the transition's normaliser per source bin, K everything that depends on the bin difference
+only (the transition kernel, the critique), Q a factor over (source, destination) pairs laid out
+on a band of columns (the intervention; all ones on steps without one) and N everything that
+depends on the destination only (the feedback). The numpy path in :mod:`optimo.histogram`
+materialises m and sums it with ``numpy.bincount``; the loops here compute the same products in
+the same order without materialising them. That numpy path stays the reference: the tests
+compare the two. ``rims`` gives the values at the outermost window slots from which numpy then
+computes the window-cut bound of each step, the same way for both paths.
+
+The functions are compiled on first use and cached on disk (``cache=True``), so a new process
+loads them instead of compiling again. ``AVAILABLE`` is False when numba cannot be imported; the
+backend then uses the numpy path.
+"""
+
+from __future__ import annotations
+
+try:
+    import numba
+except ImportError:  # pragma: no cover - numba is a dependency; this keeps numpy-only installs
+    numba = None
+
+AVAILABLE = numba is not None
+
+def _forward_step(alpha, R, K, N, Q, start, col, d_lo, w, pred):
+    """One forward step: pred[b] = sum over sources j of alpha[j] * m[j, b - start[j]]."""
+    bins = alpha.size
+    for b in range(bins):
+        pred[b] = 0.0
+    for j in range(bins):
+        a = alpha[j]
+        if a == 0.0:
+            continue
+        st = start[j]
+        d0 = st - j - d_lo
+        r = R[j]
+        pv = pred[st:st + w]
+        kv = K[d0:d0 + w]
+        qv = Q[j, col[j]:col[j] + w]
+        nv = N[st:st + w]
+        for s in range(w):
+            pv[s] += a * (((r * kv[s]) * qv[s]) * nv[s])
+
+
+def _forward_target_step(alpha, R, K, N, Q, start, col, d_lo, w, T, pred, q):
+    """:func:`_forward_step` plus the predictive of a target removed from the step (eq 5.8):
+    T (O, B, w) holds the target's factor per outcome on the same windows, and q[o] receives
+    the sum over the windows of alpha * m * T[o]."""
+    bins = alpha.size
+    n_out = T.shape[0]
+    for b in range(bins):
+        pred[b] = 0.0
+    for o in range(n_out):
+        q[o] = 0.0
+    for j in range(bins):
+        a = alpha[j]
+        if a == 0.0:
+            continue
+        st = start[j]
+        d0 = st - j - d_lo
+        r = R[j]
+        c0 = col[j]
+        for s in range(w):
+            v = a * (((r * K[d0 + s]) * Q[j, c0 + s]) * N[st + s])
+            pred[st + s] += v
+            for o in range(n_out):
+                q[o] += v * T[o, j, s]
+
+
+def _rims(R, K, N, Q, q, starts, col, placement, d_lo, w, out):
+    """The factor's values at window slots 0, 1, w-2 and w-1 of every source row of n steps
+    into ``out`` (n, 4, B); R, K, N are (n, .) and step s uses Q[q[s]] and placement[s]."""
+    n, bins = R.shape
+    for s in range(n):
+        p = placement[s]
+        qs = q[s]
+        for i in range(4):
+            slot = min(i, w - 1) if i < 2 else max(w - 4 + i, 0)
+            for j in range(bins):
+                b = starts[p, j] + slot
+                out[s, i, j] = (((R[s, j] * K[s, b - j - d_lo]) * Q[qs, j, col[p, j] + slot])
+                                * N[s, b])
+
+
+def _backward_step(beta, alpha, R, K, N, Q, start, col, d_lo, w, out):
+    """One scaled backward step (eq 5.7) into ``out``: sum over the window of m * beta, zero
+    where the filter excludes the source, rescaled to a maximum of 1."""
+    bins = beta.size
+    top = 0.0
+    for j in range(bins):
+        if alpha[j] == 0.0:
+            out[j] = 0.0
+            continue
+        st = start[j]
+        d0 = st - j - d_lo
+        c0 = col[j]
+        r = R[j]
+        acc = 0.0
+        for s in range(w):
+            acc += (((r * K[d0 + s]) * Q[j, c0 + s]) * N[st + s]) * beta[st + s]
+        out[j] = acc
+        if acc > top:
+            top = acc
+    if top > 0.0:
+        for j in range(bins):
+            out[j] /= top
+
+
+if AVAILABLE:
+    forward_step = numba.njit(cache=True)(_forward_step)
+    forward_target_step = numba.njit(cache=True)(_forward_target_step)
+    rims = numba.njit(cache=True)(_rims)
+    backward_step = numba.njit(cache=True)(_backward_step)
+else:  # pragma: no cover
+    forward_step = forward_target_step = rims = backward_step = None
