@@ -36,6 +36,10 @@ def __getattr__(name):
         from .fitting import fit
 
         return fit
+    if name == "ModelAverage":
+        from .average import ModelAverage
+
+        return ModelAverage
     if name == "fit_cohort":
         from .cohort import fit_cohort
 

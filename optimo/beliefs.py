@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
 
 
 class ImpossibleEvidenceError(ValueError):
@@ -118,6 +119,23 @@ class BeliefResult:
     def __len__(self) -> int:
         return int(self.mean.shape[0])
 
+    def to_frame(self, ev=None) -> pd.DataFrame:
+        """One row per step: ``mean`` and ``std`` of trust, plus ``session`` and ``start`` (s)
+        when the :class:`~optimo.Evidence` the beliefs belong to is given."""
+        table = pd.DataFrame({"step": np.arange(len(self)), "mean": self.mean,
+                              "std": self.std})
+        return _with_evidence(table, ev)
+
+
+def _with_evidence(table: pd.DataFrame, ev) -> pd.DataFrame:
+    if ev is None:
+        return table
+    if len(ev) != len(table):
+        raise ValueError(f"evidence has {len(ev)} steps, the result {len(table)}")
+    table.insert(1, "session", ev.session)
+    table.insert(2, "start", ev.start)
+    return table
+
 
 @dataclass(frozen=True, eq=False)
 class Prediction:
@@ -144,6 +162,28 @@ class Prediction:
     probs: np.ndarray
     mle: np.ndarray
     loglik: float
+
+    def to_frame(self, ev=None) -> pd.DataFrame:
+        """One row per step: the MLE and the predictive distribution in a few columns.
+
+        ``"i"``: ``p_intervene``; ``"c"``: ``p_minus``, ``p_zero``, ``p_plus``; ``"f"``: the
+        predictive ``mean`` and ``std`` of the feedback over its grid. With the
+        :class:`~optimo.Evidence` predicted, also ``session``, ``start`` and the ``observed``
+        value (NaN where none).
+        """
+        table = pd.DataFrame({"step": np.arange(len(self.mle)), "mle": self.mle})
+        if self.target == "i":
+            table["p_intervene"] = self.probs
+        elif self.target == "c":
+            for j, name in enumerate(("p_minus", "p_zero", "p_plus")):
+                table[name] = self.probs[:, j]
+        else:
+            mean, std = moments(self.outcomes, self.probs)
+            table["mean"], table["std"] = mean, std
+        if ev is not None:
+            table = _with_evidence(table, ev)
+            table["observed"] = getattr(ev, self.target)
+        return table
 
 
 def moments(points: np.ndarray, probs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -289,7 +289,8 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
     }
     if summary["on_bounds"]:
         log.warning("the fit ended on the bounds of %s", summary["on_bounds"])
-    return OPTIMo(params, backend, window_s, summary)
+    return OPTIMo(params, backend, window_s, summary,
+                  None if method == "hard" else pop)
 
 
 def resolve_population(population, window_s, sigma_t, sigma_f):

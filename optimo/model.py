@@ -26,9 +26,12 @@ TARGETS = ("i", "c", "f")
 
 def as_belief(prior) -> Belief | None:
     """A prior as a :class:`Belief`: None stays None; an array of B probabilities is read as a
-    histogram on B equal bins of [0, 1]."""
+    histogram on B equal bins of [0, 1]; a mixture (from a :class:`~optimo.ModelAverage`)
+    becomes its marginal histogram over trust."""
     if prior is None or isinstance(prior, Belief):
         return prior
+    if hasattr(prior, "marginal"):
+        return prior.marginal()
     arr = np.asarray(prior, dtype=float)
     if arr.ndim != 1 or arr.size < 2:
         raise ValueError("prior must be a Belief or a 1-D array of bin probabilities, got "
@@ -60,16 +63,33 @@ class OPTIMo:
         Window length W the model was built for (kept for bookkeeping and persistence).
     summary : dict, optional
         Training summary (filled by :func:`optimo.fit`).
+    population : Population, optional
+        The population Θ was fitted under (its prior), kept so that the model can be
+        personalised further or its parameter uncertainty computed (:class:`~optimo.ModelAverage`).
     """
 
     def __init__(self, params: Params | None = None, backend=None, window_s: float | None = None,
-                 summary: dict | None = None) -> None:
+                 summary: dict | None = None, population=None) -> None:
         self.params = Params() if params is None else params
         if not isinstance(self.params, Params):
             raise ValueError(f"params must be an optimo.Params, got {type(self.params).__name__}")
         self.backend = HistogramBackend() if backend is None else backend
         self.window_s = window_s
         self.summary = dict(summary or {})
+        self.population = population
+
+    @classmethod
+    def from_population(cls, population, backend=None) -> OPTIMo:
+        """The model a robot starts with before it has seen its supervisor: Θ at the centre of
+        ``population`` (a :class:`~optimo.Population`, e.g. ``fit_cohort(...).population``)."""
+        from .population import Population
+
+        if not isinstance(population, Population):
+            raise ValueError(f"population must be an optimo.Population, got "
+                             f"{type(population).__name__}")
+        return cls(population.centre(), backend, population.window_s,
+                   {"method": "population centre", "population": population.source},
+                   population)
 
     def __repr__(self) -> str:
         theta = ", ".join(f"{n}={getattr(self.params, n):.4g}" for n in PERSONAL)
@@ -148,6 +168,7 @@ class OPTIMo:
             "window_s": self.window_s,
             "backend": self.backend.settings(),
             "training": self.summary,
+            "population": None if self.population is None else self.population.to_dict(),
         }
 
     def save(self, path: str | Path) -> None:
@@ -183,7 +204,13 @@ class OPTIMo:
         window = data.get("window_s")
         if window is not None and not (isinstance(window, (int, float)) and window > 0):
             raise ValueError(f"window_s must be a positive number or null, got {window!r}")
-        return cls(params, _make_backend(data["backend"]), window, data.get("training") or {})
+        population = None
+        if data.get("population") is not None:
+            from .population import Population
+
+            population = Population.from_dict(data["population"])
+        return cls(params, _make_backend(data["backend"]), window, data.get("training") or {},
+                   population)
 
 
 def _jsonable(x):
