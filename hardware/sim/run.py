@@ -47,6 +47,7 @@ import numpy as np
 import pandas as pd
 
 import tracker
+from tracker.overlay import AGENT_COLOR, HUMAN_COLOR, LINE_COLOR
 
 from . import maps as maps_mod
 from .camera import DownwardCamera, FrontalCamera
@@ -155,8 +156,89 @@ class SimulationResult:
     files: dict[str, Path] = field(default_factory=dict)
 
 
+#: BGR colours of the mini-map (the covered/missed colours follow Figure 3-1)
+MAP_TRUTH = (0, 0, 255)
+MAP_SEEN = (0, 200, 0)
+MAP_UNSEEN = (255, 255, 0)
+MAP_PATH = (0, 255, 255)
+MAP_FOOTPRINT = (255, 0, 255)
+
+_FONT = cv2.FONT_HERSHEY_SIMPLEX
+_FONT_SCALE = 0.42
+_LINE_H = 18
+
+
+def _swatch(img: np.ndarray, kind: str, x: int, y: int, colour: tuple[int, int, int]) -> None:
+    """A 22 px legend symbol left-aligned at ``x`` around row ``y``."""
+    if kind == "line":
+        cv2.line(img, (x, y), (x + 20, y), (0, 0, 0), 4, cv2.LINE_AA)
+        cv2.line(img, (x, y), (x + 20, y), colour, 2, cv2.LINE_AA)
+    elif kind == "arrow":
+        cv2.arrowedLine(img, (x, y), (x + 20, y), (0, 0, 0), 5, cv2.LINE_AA, 0, 0.4)
+        cv2.arrowedLine(img, (x, y), (x + 20, y), colour, 3, cv2.LINE_AA, 0, 0.4)
+    elif kind == "dot":
+        cv2.circle(img, (x + 10, y), 3, colour, -1, cv2.LINE_AA)
+    elif kind == "box":
+        cv2.rectangle(img, (x + 3, y - 5), (x + 17, y + 5), colour, 1)
+    elif kind == "square":
+        cv2.rectangle(img, (x + 6, y - 4), (x + 14, y + 4), colour, -1)
+
+
+def _legend(entries: Sequence[tuple[str, tuple[int, int, int], str]], width: int
+            ) -> list[list[tuple[str, tuple[int, int, int], str, int]]]:
+    """Flow ``(symbol, colour, text)`` entries into lines that fit ``width`` pixels."""
+    lines: list[list[tuple[str, tuple[int, int, int], str, int]]] = [[]]
+    x = 6
+    for kind, colour, text in entries:
+        tw = cv2.getTextSize(text, _FONT, _FONT_SCALE, 1)[0][0]
+        need = 26 + tw + 14
+        if lines[-1] and x + need > width:
+            lines.append([])
+            x = 6
+        lines[-1].append((kind, colour, text, x))
+        x += need
+    return lines
+
+
+def _legend_strip(columns: Sequence[tuple[int, Sequence[tuple[str, tuple[int, int, int], str]]]]
+                  ) -> np.ndarray:
+    """Dark strip with one legend block under each pane: ``columns`` of ``(width, entries)``."""
+    laid = [(w, _legend(entries, w)) for w, entries in columns]
+    h = _LINE_H * max(len(lines) for _, lines in laid) + 8
+    blocks = []
+    for w, lines in laid:
+        block = np.full((h, w, 3), 32, np.uint8)
+        for row, line in enumerate(lines):
+            y = 4 + _LINE_H * row + _LINE_H // 2
+            for kind, colour, text, x in line:
+                _swatch(block, kind, x, y, colour)
+                cv2.putText(block, text, (x + 26, y + 5), _FONT, _FONT_SCALE, (235, 235, 235), 1,
+                            cv2.LINE_AA)
+        blocks.append(block)
+    sep = np.full((h, 4, 3), 255, np.uint8)
+    return np.hstack([blocks[0], sep, blocks[1]])
+
+
+def _display_legend(pane_w: int) -> np.ndarray:
+    return _legend_strip([
+        (pane_w, [("line", LINE_COLOR, "detected boundary"),
+                  ("arrow", AGENT_COLOR, "agent's command"),
+                  ("arrow", HUMAN_COLOR, "supervisor's command")]),
+        (pane_w, [("dot", MAP_SEEN, "course seen by camera"), ("dot", MAP_UNSEEN, "not yet seen"),
+                  ("line", MAP_TRUTH, "ground truth"), ("line", MAP_PATH, "path"),
+                  ("square", MAP_PATH, "vehicle"), ("box", MAP_FOOTPRINT, "camera view")]),
+    ])
+
+
 class _Display:
-    """Two-pane display of Figure 3-1: camera view with overlay and a mini-map."""
+    """Two-pane display of Figure 3-1: camera view with overlay and a mini-map, with a colour
+    legend underneath.
+
+    The status line's "seen by camera" is the coverage score so far (§3.3.3): the share of the
+    course length that has been inside the camera's view at least once. The first frame
+    already sees the course up to half a footprint ahead of the start, so the score starts
+    above zero (on a short course by a lot: 17 m of a 53 m route is 33 %).
+    """
 
     def __init__(self, map_: Map, camera: DownwardCamera | FrontalCamera, scale: int = 3,
                  window_m: float | None = None):
@@ -171,10 +253,18 @@ class _Display:
         base = map_.image.copy()
         for b in map_.boundaries:
             uv = np.round(map_.world_to_map(b) * 16).astype(np.int32).reshape(-1, 1, 2)
-            cv2.polylines(base, [uv], False, (0, 0, 255), 2, cv2.LINE_AA, shift=4)
+            cv2.polylines(base, [uv], False, MAP_TRUTH, 2, cv2.LINE_AA, shift=4)
         self.base = base
         self.route_samples = _resample(map_.route, 0.5)
         self.covered = np.zeros(len(self.route_samples), dtype=bool)
+        self.legend = _display_legend(self.pane[0])
+
+    @staticmethod
+    def frame_size(camera: DownwardCamera | FrontalCamera, scale: int = 3) -> tuple[int, int]:
+        """``(width, height)`` in pixels of the composed display image."""
+        k = max(1, int(scale))
+        pw, ph = camera.resolution[0] * k, camera.resolution[1] * k
+        return 2 * pw + 4, ph + _display_legend(pw).shape[0]
 
     def mark(self, footprint: np.ndarray) -> None:
         lo, hi = footprint.min(axis=0), footprint.max(axis=0)
@@ -203,19 +293,19 @@ class _Display:
             return np.stack([pw / 2 + rel[..., 0] * k, ph / 2 - rel[..., 1] * k], axis=-1)
 
         near = np.all(np.abs(self.route_samples - [x, y]) < [self.window, win_h], axis=1)
-        for flag, col in ((False, (255, 255, 0)), (True, (0, 200, 0))):
+        for flag, col in ((False, MAP_UNSEEN), (True, MAP_SEEN)):
             sel = near & (self.covered == flag)
             if np.any(sel):
                 for q in np.round(to_disp(self.route_samples[sel])).astype(int):
                     cv2.circle(right, (int(q[0]), int(q[1])), 2, col, -1)
         if len(path) > 1:
             p = np.round(to_disp(path[-3000:]) * 16).astype(np.int32).reshape(-1, 1, 2)
-            cv2.polylines(right, [p], False, (0, 255, 255), 2, cv2.LINE_AA, shift=4)
+            cv2.polylines(right, [p], False, MAP_PATH, 2, cv2.LINE_AA, shift=4)
         fp = np.round(to_disp(footprint) * 16).astype(np.int32).reshape(-1, 1, 2)
-        cv2.polylines(right, [fp], True, (255, 0, 255), 1, cv2.LINE_AA, shift=4)
+        cv2.polylines(right, [fp], True, MAP_FOOTPRINT, 1, cv2.LINE_AA, shift=4)
         c = (pw // 2, ph // 2)
-        cv2.rectangle(right, (c[0] - 4, c[1] - 4), (c[0] + 4, c[1] + 4), (0, 255, 255), -1)
-        text = f"t={t:5.1f}s  covered {100 * self.covered.mean():4.1f}%"
+        cv2.rectangle(right, (c[0] - 4, c[1] - 4), (c[0] + 4, c[1] + 4), MAP_PATH, -1)
+        text = f"t={t:5.1f}s  seen by camera {100 * self.covered.mean():4.1f}% of course"
         if status != "ok":
             text += "  OFF COURSE" if status == "warning" else "  RESET"
             cv2.rectangle(right, (0, 0), (pw - 1, ph - 1), (0, 0, 255), 4)
@@ -223,7 +313,8 @@ class _Display:
         cv2.rectangle(right, (4, ph - 16 - th), (12 + tw, ph - 6), (0, 0, 0), -1)
         cv2.putText(right, text, (8, ph - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1,
                     cv2.LINE_AA)
-        return np.hstack([left, np.full((ph, 4, 3), 255, np.uint8), right])
+        panes = np.hstack([left, np.full((ph, 4, 3), 255, np.uint8), right])
+        return np.vstack([panes, self.legend])
 
 
 def run_session(map_: Map, seconds: float, *, camera: DownwardCamera | FrontalCamera | None = None,
@@ -531,11 +622,10 @@ def simulate(map_name: str, seconds: float, out_dir: str | Path, seed: int = 0, 
     files: dict[str, Path] = {}
     writer = None
     if video:
-        pw, ph = cam.resolution[0] * 3, cam.resolution[1] * 3
         vid = out / "session.mp4"
         rate = fps or 1.0 / vparams.dt
         writer = cv2.VideoWriter(str(vid), cv2.VideoWriter_fourcc(*"mp4v"), rate,
-                                 (2 * pw + 4, ph))
+                                 _Display.frame_size(cam, 3))
         if not writer.isOpened():
             raise ValueError(f"cannot open a video writer for {vid}")
         files["video"] = vid

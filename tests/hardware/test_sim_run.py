@@ -100,7 +100,8 @@ def test_simulate_writes_its_files(tmp_path):
     assert cap.isOpened()
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == len(res.frames) == 40
     ok, frame = cap.read()
-    assert ok and frame.shape == (360, 2 * 480 + 4, 3)
+    w, h = run._Display.frame_size(DownwardCamera(), 3)
+    assert ok and frame.shape == (h, w, 3) and w == 2 * 480 + 4 and 360 + 20 < h < 360 + 80
     png = cv2.imread(str(files["map"]))
     assert png is not None and png.shape[1] > 800
     frames = pd.read_csv(files["frames"])
@@ -176,3 +177,57 @@ def test_the_shortest_course_runs_and_reaches_every_segment(tmp_path):
     assert set(res.trajectory["segment"]) == {0, 1, 2}
     with pytest.raises(ValueError, match="course must be at least 60 m"):
         maps.generate("course", length=59.0)
+
+
+def test_display_has_a_colour_legend_under_both_panes():
+    from tracker.overlay import AGENT_COLOR, HUMAN_COLOR, LINE_COLOR
+
+    m = maps.generate("coastline", seed=0, length=60.0)
+    shown = []
+    run.run_session(m, 0.3, on_frame=shown.append)
+    frame = shown[0]
+    w, h = run._Display.frame_size(DownwardCamera(), 3)
+    assert frame.shape == (h, w, 3)
+    strip = frame[360:].astype(int)
+    left, right = strip[:, :480], strip[:, 484:]
+
+    def has(img, colour):
+        return np.all(np.abs(img - np.array(colour)) <= 10, axis=2).sum() >= 10
+
+    for colour in (LINE_COLOR, AGENT_COLOR, HUMAN_COLOR):
+        assert has(left, colour)
+    # the supervisor's arrow and the seen course share Figure 3-1's green, each in its own pane
+    for colour in (LINE_COLOR, AGENT_COLOR):
+        assert not has(right, colour)
+    for colour in (run.MAP_SEEN, run.MAP_UNSEEN, run.MAP_TRUTH, run.MAP_PATH,
+                   run.MAP_FOOTPRINT):
+        assert has(right, colour)
+
+
+def test_seen_share_at_the_start_is_half_a_footprint_of_the_route():
+    # "seen by camera 34 %" at t = 0 on a short course: the first frame already sees the route
+    # up to half a footprint ahead; on the nearly straight highway that is 17.3 m of 52.5 m
+    cam = DownwardCamera()
+    m = maps.generate("highway", seed=0, length=52.5)
+    d = run._Display(m, cam)
+    d.mark(cam.footprint(*m.start_pose))
+    ahead = cam.footprint_size[1] / 2
+    assert d.covered.mean() == pytest.approx(ahead / m.route_length, abs=0.5 / m.route_length)
+    assert d.covered.mean() == pytest.approx(0.33, abs=0.01)
+
+
+def test_seen_share_counts_route_samples_inside_any_footprint():
+    # on a curvy coast, against OpenCV's point-in-polygon test as the oracle
+    m = maps.generate("coastline", seed=3, length=80.0)
+    cam = DownwardCamera()
+    res = run.run_session(m, 6.0)
+    d = run._Display(m, cam)
+    for fp in res.footprints[::7]:
+        d.mark(fp)
+    inside = np.zeros(len(d.route_samples), bool)
+    for fp in res.footprints[::7]:
+        poly = fp.astype(np.float32).reshape(-1, 1, 2)
+        inside |= np.array([cv2.pointPolygonTest(poly, (float(x), float(y)), False) >= 0
+                            for x, y in d.route_samples])
+    assert 0.2 < inside.mean() < 0.9
+    np.testing.assert_array_equal(d.covered, inside)
