@@ -495,10 +495,21 @@ def run_session(map_: Map, seconds: float, *, camera: DownwardCamera | FrontalCa
 
 
 def plot_map(result: SimulationResult, path: str | Path, title: str | None = None) -> Path:
-    """PNG of the whole map with ground truth, the flown path and task-switch points."""
+    """PNG of the whole map with ground truth, the flown path and task-switch points; the legend
+    sits to the right of the map."""
     import matplotlib
 
     matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = _map_figure(result, title)
+    path = Path(path)
+    fig.savefig(path, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def _map_figure(result: SimulationResult, title: str | None = None):
     import matplotlib.pyplot as plt
 
     m = result.map
@@ -510,13 +521,16 @@ def plot_map(result: SimulationResult, path: str | Path, title: str | None = Non
     half = m.metres_per_pixel / 2
     ax.imshow(m.image[..., ::-1], extent=(-half, w_m + half, -half, h_m + half),
               interpolation="bilinear")
+    # the ground truth is a wide band under a thin path, so it shows on both sides of a path
+    # that follows it exactly
     for k, b in enumerate(m.boundaries):
-        ax.plot(b[:, 0], b[:, 1], color="red", lw=0.9, alpha=0.9,
-                label="ground truth" if k == 0 else None)
-    ax.plot(m.route[0, 0], m.route[0, 1], "o", color="white", mec="black", ms=7, label="start")
+        ax.plot(b[:, 0], b[:, 1], color="red", lw=3.4, alpha=0.8, zorder=2,
+                solid_capstyle="butt", label="ground truth" if k == 0 else None)
+    ax.plot(m.route[0, 0], m.route[0, 1], "o", color="white", mec="black", ms=7, zorder=4,
+            label="start")
     for s in m.task_switches:
         x, y, _ = m.route_pose(float(s))
-        ax.plot(x, y, "D", color="orange", mec="black", ms=7)
+        ax.plot(x, y, "D", color="orange", mec="black", ms=7, zorder=4)
     if len(m.task_switches):
         ax.plot([], [], "D", color="orange", mec="black", label="task switch")
     # the path is split at resets so teleports are not drawn as flights
@@ -525,15 +539,17 @@ def plot_map(result: SimulationResult, path: str | Path, title: str | None = Non
     first = True
     for piece in np.split(np.arange(len(xy)), cut):
         if piece.size > 1:
-            ax.plot(xy[piece, 0], xy[piece, 1], color="yellow", lw=1.6,
+            ax.plot(xy[piece, 0], xy[piece, 1], color="yellow", lw=1.1, zorder=3,
                     label="path" if first else None)
             first = False
     bad = traj["agent_ok"].to_numpy() == 0
     if bad.any():
-        ax.plot(xy[bad, 0], xy[bad, 1], ".", color="magenta", ms=3, label="agent failure")
+        ax.plot(xy[bad, 0], xy[bad, 1], ".", color="magenta", ms=3, zorder=4,
+                label="agent failure")
     resets = (traj["monitor"] == "reset").to_numpy()
     if resets.any():
-        ax.plot(xy[resets, 0], xy[resets, 1], "x", color="red", ms=9, mew=2, label="reset")
+        ax.plot(xy[resets, 0], xy[resets, 1], "X", color="white", mec="black", ms=9, mew=1,
+                zorder=5, label="reset")
     ax.set_xlim(-half, w_m + half)
     ax.set_ylim(-half, h_m + half)
     ax.set_xlabel("x (m)")
@@ -542,12 +558,9 @@ def plot_map(result: SimulationResult, path: str | Path, title: str | None = Non
     ax.set_title(title or (f"{m.name} (seed {m.seed}): coverage {mt.coverage:.2f}, mean distance "
                            f"{mt.mean_distance:.2f} m, failure ratio {mt.failure_ratio:.3f}, "
                            f"resets {mt.n_resets}"), fontsize=10)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1 - 1.5 / (72 * fig_h)), fontsize=8,
-              ncol=6, frameon=False)
-    path = Path(path)
-    fig.savefig(path, bbox_inches="tight")
-    plt.close(fig)
-    return path
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=8,
+              frameon=False)
+    return fig
 
 
 def simulate(map_name: str, seconds: float, out_dir: str | Path, seed: int = 0, *,

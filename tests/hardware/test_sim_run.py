@@ -231,3 +231,20 @@ def test_seen_share_counts_route_samples_inside_any_footprint():
                             for x, y in d.route_samples])
     assert 0.2 < inside.mean() < 0.9
     np.testing.assert_array_equal(d.covered, inside)
+
+
+def test_map_png_legend_beside_the_map_and_truth_under_the_path():
+    m = maps.generate("coastline", seed=0, length=60.0)
+    res = run.run_session(m, 6.0)
+    fig = run._map_figure(res)
+    fig.canvas.draw()
+    ax = fig.axes[0]
+    legend = ax.get_legend()
+    assert legend.get_window_extent().x0 > ax.get_window_extent().x1   # to the right of it
+    truth = [ln for ln in ax.lines if ln.get_label() == "ground truth"][0]
+    path = [ln for ln in ax.lines if ln.get_label() == "path"][0]
+    # a band under a thin line: it shows on both sides of a path that lies on it
+    assert truth.get_zorder() < path.get_zorder()
+    assert truth.get_linewidth() > 2.5 * path.get_linewidth()
+    texts = [t.get_text() for t in legend.get_texts()]
+    assert texts[:3] == ["ground truth", "start", "path"]
