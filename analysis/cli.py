@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import sys
 from collections.abc import Callable, Sequence
 from importlib import metadata
@@ -74,9 +73,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args._run(args) or 0)
-    except BrokenPipeError:  # the reader of stdout left (e.g. `| head`): nothing to report
-        sys.stdout = open(os.devnull, "w")  # noqa: SIM115  (stops the flush at exit failing)
-        return 0
     except (ValueError, OSError) as exc:  # SchemaError is a ValueError
         print(f"trustseek {args.command}: error: {exc}", file=sys.stderr)
         return BAD_INPUT

@@ -18,15 +18,18 @@ _MAPS = ("coastline", "highway", "forest_path", "fjord", "snow_ice", "course")
 _APPEARANCES = ("hue", "grayscale", "hue_value")
 
 _MIB = 2.0**20
-# Peak memory of a run beyond the interpreter's own, measured here on coastline (the widest of
-# the terrains) at 160x120 without video: generating the map took 239, 474 and 917 MiB for
-# 150, 300 and 600 s (787, 1575 and 3150 m of route: 0.29 MiB a metre); the task metrics took 41
-# KiB a frame. The constants below add about a third to those slopes.
+# Peak memory of a run beyond the interpreter's own, measured (tracemalloc) on coastline, the
+# widest terrain, at 160x120 without video: generating the map took 239, 474, 917 and 1815 MiB
+# for 150, 300, 600 and 1200 s (787 to 6300 m of route plus 120 m of margins: 0.26 to 0.28 MiB a
+# metre); the task metrics took 42 KiB a frame. The constants add 40 % or more to those slopes,
+# and the estimate adds up phases that in fact come one after another.
 _MAP_BYTES_PER_M = 0.4 * _MIB
+_MAP_MARGIN_M = 60.0  # hardware.sim.maps.generate's default margin on each side
 _BYTES_PER_FRAME = 0.06 * _MIB
-# The camera image, the tracker's planes and the two display panes of 3x the camera size: about
-# 100 bytes per camera pixel, a frame at a time.
-_BYTES_PER_CAMERA_PIXEL = 100.0
+# A frame's images (camera, tracker planes, the two display panes at 3x the camera size): with
+# video, 3 s runs peaked 164 and 289 MiB higher at 640x480 and 1280x960 than at 160x120, about
+# 600 and 250 bytes per added camera pixel.
+_BYTES_PER_CAMERA_PIXEL = 600.0
 # Forward speed (m/s) of the frontal camera's ground robot in hardware.sim.run.simulate (the
 # aerial vehicle flies at VehicleParams' default); the route is 5 % longer than the distance.
 _FRONTAL_SPEED = 1.5
@@ -60,13 +63,19 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-video", action="store_true", help="skip the MP4")
 
 
+def _map_bytes(seconds: float, camera: str) -> float:
+    """Peak bytes of generating the route flown in ``seconds`` (and the 60 m margins around it
+    that hardware.sim.maps.generate draws)."""
+    speed, _ = _vehicle(camera)
+    return _MAP_BYTES_PER_M * (max(40.0, 1.05 * speed * seconds) + 2 * _MAP_MARGIN_M)
+
+
 def memory_needed(seconds: float, camera: str, size: tuple[int, int],
                   generated_map: bool = True) -> float:
     """Bytes a run is expected to need at most, beyond the interpreter (see the constants)."""
-    speed, dt = _vehicle(camera)
-    route_m = max(40.0, 1.05 * speed * seconds) if generated_map else 0.0
-    return (_MAP_BYTES_PER_M * route_m + _BYTES_PER_FRAME * seconds / dt
-            + _BYTES_PER_CAMERA_PIXEL * size[0] * size[1])
+    _, dt = _vehicle(camera)
+    return ((_map_bytes(seconds, camera) if generated_map else 0.0)
+            + _BYTES_PER_FRAME * seconds / dt + _BYTES_PER_CAMERA_PIXEL * size[0] * size[1])
 
 
 def _bytes_per_second(camera: str, generated_map: bool) -> float:
@@ -107,7 +116,9 @@ def check_fits(seconds: float, camera: str, size: tuple[int, int], generated_map
     need = memory_needed(seconds, camera, size, generated_map)
     if need <= available:
         return
-    fixed = _BYTES_PER_CAMERA_PIXEL * size[0] * size[1]
+    # what does not grow with the seconds: a frame's images and the map's margins
+    fixed = (_BYTES_PER_CAMERA_PIXEL * size[0] * size[1]
+             + (_MAP_BYTES_PER_M * 2 * _MAP_MARGIN_M if generated_map else 0.0))
     per_second = _bytes_per_second(camera, generated_map)
     settings = f"{camera} camera, {size[0]}x{size[1]}"
     if fixed >= available:
