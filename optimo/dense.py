@@ -61,15 +61,17 @@ log = logging.getLogger(__name__)
 
 #: Names of the columns of a parameter row: Θ in PERSONAL order, then the two noise scales.
 NAMES = PERSONAL + ("sigma_t", "sigma_f")
-#: Every table entry, belief, message and factor kept in probability space is 0 or at least
-#: this, so that no product of up to three of them leaves the normal range of doubles (a
-#: product below ~2e-308 costs BLAS about 75 times as much: measured on this machine).
-_FLUSH = 1e-100
-#: Bound on how far any such entry is off through flushing: _FLUSH, times at most e^7 where a
-#: transition row is divided by its normaliser.
-_ENTRY_ERROR = 1e-96
+#: Tables, beliefs and messages are kept at 0 or at least this (smaller entries are set to 0,
+#: "flushed"), so that no product inside a matrix product leaves the normal range of doubles:
+#: a product below ~2e-308 costs BLAS about 75 times as much (measured on this machine).
+_FLUSH = 1e-150
+#: The intervention logit is clipped to +-_LOGIT, so P(i) >= e^-345 (about 1.4e-150).
+_LOGIT = 345.0
+#: Bound on how far any entry of a table, belief or message is off through flushing, or
+#: through the clipped logit (by at most e^-345 times a transition mass of at most e^7).
+_ENTRY_ERROR = 1e-146
 #: A step total or message scale below this is recomputed in log space.
-_UNDERFLOW = 1e-60
+_UNDERFLOW = 1e-100
 #: Largest first-order relative error of a row's likelihood that flushing may cause.
 _MAX_REL_ERROR = 1e-12
 #: log normaliser of eq 5.1 below which a source row is built entry by entry in log space.
@@ -79,14 +81,15 @@ _TABLE_BUDGET = 400_000_000
 
 
 @dataclass(frozen=True)
-class _Group:
-    """The sequences whose step k uses the same table."""
+class _Step:
+    """Step k of every sequence that has one, its sequences sorted by the table they use."""
 
-    key: int              # index into DenseLikelihood.keys
-    slot: np.ndarray      # (n,) slot of t_k of each sequence (its step's source)
-    dst: np.ndarray       # (n,) slot of t_{k+1}
+    groups: list          # (table, lo, hi): positions lo..hi-1 use that table
+    table: np.ndarray     # (n,) table of each position
     fid: np.ndarray       # (n,) index of the observed feedback value; n_feedback if none
-    feedback: bool        # whether any of them has feedback
+    feedback: bool        # whether any position has feedback
+    prev: np.ndarray | None    # (n,) position of each sequence at step k - 1 (None at k = 0)
+    next: np.ndarray | None    # (n,) its position at step k + 1, or n_{k+1} where it ends
 
 
 class DenseLikelihood:
@@ -109,8 +112,8 @@ class DenseLikelihood:
     row has log-likelihood -inf and gradient 0, and :class:`~optimo.HistogramBackend` should
     be asked instead (it names the impossible step).
 
-    Beliefs of every step are kept for the backward pass: memory is about 3 R B (K + S) doubles
-    for K steps in S sequences, plus up to 400 MB of cached tables.
+    Memory: three arrays of R B doubles per step of every sequence (beliefs, weighted
+    messages, messages), plus up to 400 MB of cached tables of R B^2 doubles each.
     """
 
     def __init__(self, seqs: Sequence[Evidence], bins: int, prior: Belief | None = None):
@@ -137,15 +140,8 @@ class DenseLikelihood:
         alpha0[small] = 0.0
         self.alpha0 = alpha0 / alpha0.sum()
         p_prev0 = None if prior is None else prior.p
-        lengths = np.array([len(s) for s in seqs])
-        # Slots hold t_0..t_K of each sequence in turn; step k of sequence s goes from slot
-        # offsets[s] + k to the next one.
-        self.offsets = np.concatenate([[0], np.cumsum(lengths + 1)[:-1]])
-        self.slots = int((lengths + 1).sum())
-        self.last = self.offsets + lengths
-        seq_of = np.repeat(np.arange(len(seqs)), lengths)
-        step_of = np.concatenate([np.arange(n) for n in lengths])
-        self.sources = self.offsets[seq_of] + step_of           # source slot of every step
+        self.lengths = lengths = np.array([len(s) for s in seqs])
+        starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])     # first step of each
         p = np.concatenate([s.p for s in seqs])
         prev = np.concatenate([np.concatenate([[s.p[0] if p_prev0 is None else p_prev0],
                                                s.p[:-1]]) for s in seqs])
@@ -153,32 +149,53 @@ class DenseLikelihood:
         self.inputs, cfg = np.unique(np.stack([p, prev], axis=1), axis=0, return_inverse=True)
         code = np.where(np.isnan(i), -1, 2 * np.nan_to_num(i) + e).astype(int)
         crit = np.where(np.isnan(c), -1, np.nan_to_num(c) + 1).astype(int)
-        #: (cfg, 2 i + e or -1, c + 1 or -1) of each table
+        #: (configuration, 2 i + e or -1, c + 1 or -1) of each table
         self.keys, key = np.unique(np.stack([cfg.reshape(-1), code, crit], axis=1), axis=0,
                                    return_inverse=True)
         key = key.reshape(-1)
         self.feedback = np.unique(f[~np.isnan(f)])
-        self.fid = np.where(np.isnan(f), self.feedback.size,
-                            np.searchsorted(self.feedback, np.nan_to_num(f)))
+        fid = np.where(np.isnan(f), self.feedback.size,
+                       np.searchsorted(self.feedback, np.nan_to_num(f)))
         self.externals = np.unique(self.keys[self.keys[:, 1] >= 0, 1] % 2)
         self.critiques = np.unique(self.keys[self.keys[:, 2] >= 0, 2])
-        self.key_of_step = key
-        self.steps: list[list[_Group]] = []
+        # steps: the sequences with a step k, sorted by table, and where each one is at the
+        # steps before and after
+        self.steps: list[_Step] = []
+        orders = []
         for k in range(int(lengths.max())):
-            at = np.flatnonzero(step_of == k)
-            groups = [at[key[at] == kk] for kk in np.unique(key[at]).tolist()]
-            self.steps.append([_Group(int(key[g[0]]), self.sources[g], self.sources[g] + 1,
-                                      self.fid[g], bool((self.fid[g] < self.feedback.size).any()))
-                               for g in groups])
-        self.ends = np.isin(self.sources + 1, self.last)       # steps that end a sequence
-        # per table, the source slots of the steps that use it: from t_0 (where every
-        # sequence holds the prior) and from later slots
-        self.uses = [(self.sources[(key == kk) & (step_of == 0)],
-                      self.sources[(key == kk) & (step_of > 0)]) for kk in range(len(self.keys))]
+            active = np.flatnonzero(lengths > k)
+            flat = starts[active] + k
+            sort = np.argsort(key[flat], kind="stable")
+            order, flat = active[sort], flat[sort]
+            bounds = np.flatnonzero(np.diff(key[flat])) + 1
+            lo, hi = np.concatenate([[0], bounds]), np.concatenate([bounds, [flat.size]])
+            groups = [(int(key[flat[a]]), int(a), int(b)) for a, b in zip(lo, hi)]
+            orders.append(order)
+            self.steps.append(_Step(groups, key[flat], fid[flat],
+                                    bool((fid[flat] < self.feedback.size).any()), None, None))
+        position = np.full(len(seqs), -1)
+        for k in range(len(self.steps)):
+            step, order = self.steps[k], orders[k]
+            prev_pos = position[order].copy() if k else None
+            position[:] = -1
+            position[order] = np.arange(order.size)
+            self.steps[k] = _Step(step.groups, step.table, step.fid, step.feedback, prev_pos,
+                                  None)
+        for k in range(len(self.steps) - 1):
+            nxt = np.full(len(seqs), orders[k + 1].size)
+            nxt[orders[k + 1]] = np.arange(orders[k + 1].size)
+            step = self.steps[k]
+            self.steps[k] = _Step(step.groups, step.table, step.fid, step.feedback, step.prev,
+                                  nxt[orders[k]])
+        # per table, where it is used: (step, lo, hi)
+        self.uses: list[list[tuple[int, int, int]]] = [[] for _ in range(len(self.keys))]
+        for k, step in enumerate(self.steps):
+            for kk, lo, hi in step.groups:
+                self.uses[kk].append((k, lo, hi))
 
     def __repr__(self) -> str:
-        return (f"DenseLikelihood({self.offsets.size} sequences, {self.sources.size} steps, "
-                f"{len(self.keys)} tables, bins={self.bins})")
+        return (f"DenseLikelihood({self.lengths.size} sequences, {int(self.lengths.sum())} "
+                f"steps, {len(self.keys)} tables, bins={self.bins})")
 
     def check(self, thetas: np.ndarray) -> np.ndarray:
         """``thetas`` as a float (R, 12) array, or ValueError naming the row and parameter."""
@@ -220,16 +237,14 @@ class _Pass:
 
     def __init__(self, lik: DenseLikelihood, thetas: np.ndarray) -> None:
         self.lik, self.theta = lik, thetas
-        self.R = R = thetas.shape[0]
+        self.R = thetas.shape[0]
         self._transition()
         self._critique()
         self._intervention()
         self._feedback()
         self.tables: dict[int, np.ndarray] = {}
         self.log_tables: dict[tuple[int, int], np.ndarray] = {}
-        self.bad = np.zeros(R, dtype=bool)                      # impossible evidence
-        self.fallback = np.zeros((R, lik.slots), dtype=bool)    # steps done in log space
-        self.log_steps: dict[tuple[int, int], float] = {}       # their log totals
+        self.bad = np.zeros(self.R, dtype=bool)          # impossible evidence
 
     # factor tables ------------------------------------------------------------------------
 
@@ -251,7 +266,7 @@ class _Pass:
         self.log_z = log_normal_mass(a, b)                                # (R, G, B)
         p_a, p_b = phi_over_mass(a, self.log_z), phi_over_mass(b, self.log_z)
         self.dz = np.stack([p_a - p_b, a * p_a - b * p_b], axis=2) / sigma[..., None]
-        self.g = _flushed(np.exp(self.log_g))
+        self.g = np.exp(self.log_g)
         near = self.log_z >= _FAR_ROW
         self.row_factor = np.exp(-np.where(near, self.log_z, np.inf))
         self.far = [np.nonzero(~near[:, n]) for n in range(near.shape[1])]
@@ -269,25 +284,22 @@ class _Pass:
                 self.log_c[r] = np.stack(cpd.log_probs(dt))
                 grad = cpd.log_prob_gradient(np.tile(dt, 3), outcomes)    # (3, 3D)
                 self.crit_grad[r] = grad.reshape(3, 3, D).transpose(1, 0, 2)
-        self.c = _flushed(np.exp(self.log_c))
+        self.c = np.exp(self.log_c)
 
     def _intervention(self) -> None:
         """Eq 5.2 over (source bin, destination bin) per row and observed external cause:
-        P(i = 0) and P(i = 1), each from its own exponential so neither loses precision."""
+        P(i = 0) and P(i = 1), the logit clipped to +-_LOGIT (a change below e^-345)."""
         lik = self.lik
         self.interv: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         t = lik.centres[None, :]
         dt = lik.centres[None, :] - lik.centres[:, None]
         for e in lik.externals.tolist():
             x = intervention_logit(_columns(self.theta, 2), t, dt, float(e))    # (R, B, B)
-            with np.errstate(over="ignore"):
-                p1 = np.exp(-x)
-                p0 = np.exp(x, out=x)
-            for p in (p0, p1):
-                p += 1.0
-                np.reciprocal(p, out=p)
-                _flushed(p)
-            self.interv[e] = (p0, p1)
+            np.clip(x, -_LOGIT, _LOGIT, out=x)
+            odds = np.exp(x, out=x)                   # P(i = 1) / P(i = 0)
+            p0 = odds + 1.0
+            np.reciprocal(p0, out=p0)
+            self.interv[e] = (p0, np.multiply(odds, p0, out=odds))
 
     def _feedback(self) -> None:
         """Eq 5.4 per row and distinct feedback value over destination bins, scaled to a
@@ -318,7 +330,7 @@ class _Pass:
             return self.tables[key]
         lik, B = self.lik, self.lik.bins
         cfg, code, crit = lik.keys[key].tolist()
-        gc = _flushed(self.g[:, cfg] * self.c[:, crit]) if crit >= 0 else self.g[:, cfg]
+        gc = self.g[:, cfg] * self.c[:, crit] if crit >= 0 else self.g[:, cfg]
         m = _toeplitz(gc, B) * self.row_factor[:, cfg, :, None]
         rows, js = self.far[cfg]
         if rows.size:       # means far outside [0, 1]: mass over normaliser in log space
@@ -354,166 +366,169 @@ class _Pass:
 
     def run(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         self.forward()
-        self.backward()
-        share = self.posteriors()
+        share = self.backward()
         grad = self.gradient()
         with np.errstate(invalid="ignore"):
             ok = (~self.bad & (share <= _MAX_REL_ERROR) & np.isfinite(grad).all(axis=1)
                   & np.isfinite(self.loglik))
-        if self.fallback.any():
-            log.debug("%d (row, step) pairs redone in log space", int(self.fallback.sum()))
+        redone = sum(int(f.sum()) for f in self.logged)
+        if redone:
+            log.debug("%d (row, step) pairs redone in log space", redone)
         if not ok.all():
             log.debug("refused rows %s of %d", np.flatnonzero(~ok).tolist(), self.R)
         return np.where(ok, self.loglik, -np.inf), np.where(ok[:, None], grad, 0.0), ok
 
-    def forward(self) -> None:
-        """Filtered beliefs of every slot (eq 5.6), the step totals and the log-likelihood."""
-        lik, R, B = self.lik, self.R, self.lik.bins
-        self.alphas = alphas = np.empty((R, lik.slots, B))
-        alphas[:, lik.offsets] = lik.alpha0
-        self.tot = np.ones((R, lik.slots))         # scaled total of the step from each slot
-        with np.errstate(divide="ignore", invalid="ignore"):
-            for k, groups in enumerate(lik.steps):
-                for grp in groups:
-                    m = self.table(grp.key)
-                    if k == 0:                      # every sequence starts from alpha0
-                        pred = np.matmul(lik.alpha0, m)[:, None, :] * self.f_scaled[:, grp.fid]
-                    else:
-                        pred = np.matmul(alphas[:, grp.slot], m)
-                        if grp.feedback:
-                            pred *= self.f_scaled[:, grp.fid]
-                    tot = pred.sum(axis=2)
-                    pred /= tot[:, :, None]
-                    alphas[:, grp.dst] = _flushed(pred)
-                    self.tot[:, grp.slot] = tot
-                    if not tot.min() > _UNDERFLOW:
-                        for r, n in zip(*np.nonzero(~(tot > _UNDERFLOW))):
-                            self._log_forward(int(r), grp, int(n))
-            src = lik.sources
-            steps = np.log(self.tot[:, src]) + self.f_scale[:, lik.fid]
-        for (r, slot), value in self.log_steps.items():
-            steps[r, np.searchsorted(src, slot)] = value
-        self.loglik = steps.sum(axis=1)
+    def source(self, k: int, lo: int = 0, hi: int | None = None) -> np.ndarray:
+        """Beliefs (R, n, B) over t_k of positions lo..hi-1 of step k."""
+        step = self.lik.steps[k]
+        if k == 0:
+            n = step.table.size if hi is None else hi - lo
+            return np.broadcast_to(self.lik.alpha0, (self.R, n, self.lik.bins))
+        return self.alphas[k - 1][:, step.prev[lo:hi]]
 
-    def _log_forward(self, r: int, grp: _Group, n: int) -> None:
-        """One forward step of one row and sequence in log space."""
-        B = self.lik.bins
-        slot, fid = int(grp.slot[n]), int(grp.fid[n])
-        self.fallback[r, slot] = True
-        self.tot[r, slot] = 1.0
+    def forward(self) -> None:
+        """Filtered beliefs after every step (eq 5.6), the step totals, the log-likelihood."""
+        lik, R, B = self.lik, self.R, self.lik.bins
+        self.alphas, self.tot, self.logged = [], [], []
+        loglik = np.zeros(R)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for k, step in enumerate(lik.steps):
+                n = step.table.size
+                src = self.source(k) if k else None
+                out = np.empty((R, n, B))
+                for key, lo, hi in step.groups:
+                    m = self.table(key)
+                    if k == 0:                  # every sequence starts from the prior
+                        out[:, lo:hi] = np.matmul(lik.alpha0, m)[:, None, :]
+                    else:
+                        np.matmul(src[:, lo:hi], m, out=out[:, lo:hi])
+                if step.feedback:
+                    out *= self.f_scaled[:, step.fid]
+                tot = out.sum(axis=2)
+                out /= tot[:, :, None]
+                _flushed(out)
+                logged = ~(tot > _UNDERFLOW)
+                steps = np.log(tot) + self.f_scale[:, step.fid]
+                for r, i in zip(*np.nonzero(logged)):
+                    steps[r, i] = self._log_forward(int(r), k, int(i), out)
+                    tot[r, i] = 1.0
+                loglik += steps.sum(axis=1)
+                self.alphas.append(out)
+                self.tot.append(tot)
+                self.logged.append(logged)
+        self.loglik = loglik
+
+    def _log_forward(self, r: int, k: int, i: int, out: np.ndarray) -> float:
+        """Step k of position i for row r in log space, into out[r, i]; its log total."""
+        step = self.lik.steps[k]
         with np.errstate(divide="ignore"):
-            la = np.log(self.alphas[r, slot])
-        lp = logsumexp(la[:, None] + self.log_table(r, grp.key), axis=0) + self.log_f[r, fid]
+            la = np.log(self.source(k, i, i + 1)[r, 0])
+        lp = (logsumexp(la[:, None] + self.log_table(r, int(step.table[i])), axis=0)
+              + self.log_f[r, step.fid[i]])
         top = float(lp.max())
         if not np.isfinite(top):                  # impossible evidence for this row
             self.bad[r] = True
-            self.alphas[r, slot + 1] = 1.0 / B
-            self.log_steps[(r, slot)] = 0.0
-            return
+            out[r, i] = 1.0 / self.lik.bins
+            return 0.0
         w = np.exp(lp - top)
         total = float(w.sum())
-        self.alphas[r, slot + 1] = _flushed(w / total)
-        self.log_steps[(r, slot)] = top + math.log(total)
+        out[r, i] = _flushed(w / total)
+        return top + math.log(total)
 
-    def backward(self) -> None:
-        """Backward messages of every slot after t_0 (eq 5.7), each scaled to a maximum of 1
-        (``top`` keeps the scale); the feedback-weighted messages ``bf`` and the posterior
-        normalisers ``norm`` = E_alpha[beta] of every slot after t_0; the sigma_f gradient."""
+    def backward(self) -> np.ndarray:
+        """Backward messages (eq 5.7, each scaled to a maximum of 1), the pair-posterior
+        weights of every step, the sigma_f gradient, and each row's certificate: the summed
+        share of its likelihood that flushing may hold.
+
+        The pair posterior of step k at position i is alpha_k[j] table[j, b] weight[b] with
+        weight = O_f * beta_{k+1} / (total_k E_{alpha_{k+1}}[beta_{k+1}]), O_f scaled.
+
+        Each entry of a belief is off by at most 2 _ENTRY_ERROR / total (tables are off by
+        _ENTRY_ERROR per entry and the belief that weighs them sums to 1; the total is 1 after
+        a log-space step), each entry of a message by 2 B _ENTRY_ERROR / top (none at a
+        sequence's end). Weighed by the messages (at most 1 each, so by at most B in all),
+        that is a share of the likelihood of at most 2 B _ENTRY_ERROR / (total E_alpha[beta])
+        and 2 B _ENTRY_ERROR / (top E_alpha[beta])."""
         lik, R, B = self.lik, self.R, self.lik.bins
-        self.betas = betas = np.empty((R, lik.slots, B))
-        betas[:, lik.last] = 1.0
-        self.bf = np.empty((R, lik.slots, B))
-        self.norm = np.ones((R, lik.slots))
-        self.top = np.ones((R, lik.slots))
-        self.log_back = np.zeros((R, lik.slots), dtype=bool)   # messages done in log space
+        floor = math.log(2 * B * _ENTRY_ERROR)
+        self.weights = [None] * len(lik.steps)
+        self.extra: dict[int, np.ndarray] = {}           # pair posteriors of log-space steps
         self.g_sigma_f = np.zeros(R)
-        with np.errstate(divide="ignore", invalid="ignore"):
+        share = np.zeros(R)
+        beta = lost_b = None                             # of the step after
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             for k in range(len(lik.steps) - 1, -1, -1):
-                for grp in lik.steps[k]:
-                    b1 = betas[:, grp.dst]
-                    ab = self.alphas[:, grp.dst] * b1
-                    norm = ab.sum(axis=2)
-                    self.norm[:, grp.dst] = norm
-                    if grp.feedback:
-                        # eq 5.4: the smoothed belief of t_{k+1} against d log O_f / d sigma_f
-                        ab *= self.df_sigma[:, grp.fid]
-                        self.g_sigma_f += (ab.sum(axis=2) / norm).sum(axis=1)
-                        b1 *= self.f_scaled[:, grp.fid]
-                    self.bf[:, grp.dst] = b1
-                    if k == 0 and not lik.prior_loss:    # t_0's message is not needed
-                        continue
-                    nb = np.matmul(b1, self.table(grp.key).transpose(0, 2, 1))
-                    top = nb.max(axis=2)
-                    nb /= top[:, :, None]
-                    betas[:, grp.slot] = _flushed(nb)
-                    self.top[:, grp.slot] = top
-                    redo = ~(top > _UNDERFLOW) | self.fallback[:, grp.slot]
-                    if redo.any():
-                        for r, n in zip(*np.nonzero(redo)):
-                            self._log_backward(int(r), grp, int(n))
+                step, alpha = lik.steps[k], self.alphas[k]
+                n = step.table.size
+                if beta is None:                         # the last step: beta = 1
+                    b_in = np.ones((R, n, B))
+                    lost_in = np.full((R, n), -np.inf)
+                else:
+                    b_in, lost_in = beta[:, step.next], lost_b[:, step.next]
+                norm = np.einsum("rib,rib->ri", alpha, b_in)
+                lost_f = floor - np.log(self.tot[k])
+                share += np.nan_to_num(np.exp(np.logaddexp(lost_f, lost_in) - np.log(norm)),
+                                       nan=np.inf).sum(axis=1)
+                good = norm > 0
+                self.bad |= ~good.all(axis=1)
+                norm = np.where(good, norm, 1.0)
+                bf = b_in
+                if step.feedback:
+                    # eq 5.4: the smoothed belief of t_{k+1} against d log O_f / d sigma_f
+                    ab = alpha * b_in
+                    ab *= self.df_sigma[:, step.fid]
+                    self.g_sigma_f += (ab.sum(axis=2) / norm).sum(axis=1)
+                    bf = _flushed(b_in * self.f_scaled[:, step.fid])
+                coef = 1.0 / (norm * self.tot[k])
+                for r, i in zip(*np.nonzero(self.logged[k])):
+                    coef[r, i] = 0.0
+                    self._log_pairs(int(r), k, int(i), b_in[r, i])
+                self.weights[k] = bf * coef[:, :, None]
+                if k == 0 and not lik.prior_loss:        # t_0's message is not needed
+                    break
+                beta = np.ones((R, n + 1, B))            # position n: sequences that ended
+                for key, lo, hi in step.groups:
+                    np.matmul(bf[:, lo:hi], self.table(key).transpose(0, 2, 1),
+                              out=beta[:, lo:hi])
+                top = beta[:, :n].max(axis=2)
+                beta[:, :n] /= top[:, :, None]
+                _flushed(beta)
+                lost_b = np.full((R, n + 1), -np.inf)
+                lost_b[:, :n] = floor - np.log(top)
+                redo = ~(top > _UNDERFLOW) | self.logged[k]
+                for r, i in zip(*np.nonzero(redo)):
+                    self._log_backward(int(r), k, int(i), b_in[r, i], beta)
+                    lost_b[r, i] = floor
+            if k == 0 and lik.prior_loss:
+                start = np.einsum("rib,b->ri", beta[:, :-1], lik.alpha0)
+                share += (2 * lik.prior_loss / start).sum(axis=1)
+        return share
 
-    def _log_backward(self, r: int, grp: _Group, n: int) -> None:
-        """One backward step of one row and sequence in log space."""
-        slot, fid = int(grp.slot[n]), int(grp.fid[n])
-        self.log_back[r, slot] = True
-        self.top[r, slot] = 1.0
+    def _log_backward(self, r: int, k: int, i: int, b_in: np.ndarray, beta: np.ndarray) -> None:
+        """Step k's message at position i for row r in log space, into beta[r, i]."""
+        step = self.lik.steps[k]
         with np.errstate(divide="ignore"):
-            lb = logsumexp(self.log_table(r, grp.key) + self.log_f[r, fid]
-                           + np.log(self.betas[r, slot + 1]), axis=1)
+            lb = logsumexp(self.log_table(r, int(step.table[i])) + self.log_f[r, step.fid[i]]
+                           + np.log(b_in), axis=1)
         top = float(lb.max())
         if not np.isfinite(top):
             self.bad[r] = True
-            self.betas[r, slot] = 1.0
             return
-        self.betas[r, slot] = _flushed(np.exp(lb - top))
+        beta[r, i] = _flushed(np.exp(lb - top))
 
-    def posteriors(self) -> np.ndarray:
-        """The coefficients that turn beliefs into pair posteriors, and each row's certificate:
-        the summed share of its likelihood that underflow may hold.
-
-        The pair posterior of the step from slot k is alpha_k[j] table[j, b] bf_{k+1}[b] times
-        coef_{k+1} = 1 / (total_k * E_{alpha_{k+1}}[beta_{k+1}]).
-
-        A belief from the products is off in L1 by at most B^2 _ENTRY_ERROR / total (without
-        the division after a log-space step), a message by B^2 _ENTRY_ERROR / top (none at a
-        sequence's end); what either lost weighs on the likelihood at most by
-        max(beta) / E_alpha[beta] = 1 / E_alpha[beta]."""
-        lik, B = self.lik, self.lik.bins
-        src, dst = lik.sources, lik.sources + 1
-        norm = self.norm[:, dst]
-        floor = math.log(B * B * _ENTRY_ERROR)
-        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
-            lost_f = floor - np.log(self.tot[:, src])     # tot is 1 after a log-space step
-            lost_b = floor - np.log(self.top[:, dst])
-            lost_b[:, lik.ends] = -np.inf
-            share = np.exp(np.logaddexp(lost_f, lost_b) - np.log(norm))
-            if lik.prior_loss:
-                start = self.betas[:, lik.offsets] @ lik.alpha0
-                share = np.concatenate([share, 2 * lik.prior_loss / start], axis=1)
-        good = norm > 0
-        self.bad |= ~good.all(axis=1)
-        self.coef = np.ones((self.R, lik.slots))
-        self.coef[:, dst] = 1.0 / (np.where(good, norm, 1.0) * self.tot[:, src])
-        self.extra: dict[int, np.ndarray] = {}             # pair posteriors of log-space steps
-        for r, n in zip(*np.nonzero(self.fallback[:, src])):
-            self.coef[r, dst[n]] = 0.0
-            self._log_pairs(int(r), int(n))
-        return np.nan_to_num(share, nan=np.inf).sum(axis=1)
-
-    def _log_pairs(self, r: int, step: int) -> None:
-        """The pair posterior of one row's log-space step, kept apart for its table."""
-        lik = self.lik
-        slot, fid = int(lik.sources[step]), int(lik.fid[step])
-        key = int(lik.key_of_step[step])
+    def _log_pairs(self, r: int, k: int, i: int, b_in: np.ndarray) -> None:
+        """The pair posterior of row r's log-space step k at position i, kept apart for its
+        table."""
+        step, B = self.lik.steps[k], self.lik.bins
+        key = int(step.table[i])
         with np.errstate(divide="ignore"):
-            lx = (np.log(self.alphas[r, slot])[:, None] + self.log_table(r, key)
-                  + (self.log_f[r, fid] + np.log(self.betas[r, slot + 1]))[None, :])
+            lx = (np.log(self.source(k, i, i + 1)[r, 0])[:, None] + self.log_table(r, key)
+                  + (self.log_f[r, step.fid[i]] + np.log(b_in))[None, :])
         top = float(lx.max())
         if not np.isfinite(top):
             self.bad[r] = True
             return
         x = np.exp(lx - top)
-        B = lik.bins
         extra = self.extra.setdefault(key, np.zeros((self.R, B, B)))
         extra[r] += _flushed(x / x.sum())
 
@@ -527,15 +542,17 @@ class _Pass:
         slope = np.zeros((n_keys, 2, R, B))          # d log O_i / d logit, per dest and source
         pad = np.zeros((R, B - 1 + 2 * B * B))       # see _diagonal_sums
         xi = pad[:, B - 1:].reshape(R, B, 2 * B)[:, :, :B]
-        for key, (first, later) in enumerate(lik.uses):
-            a = self.alphas[:, later]
-            w = self.bf[:, later + 1] * self.coef[:, later + 1, None]
-            if first.size:                    # all from the prior: one row of summed weights
-                w0 = np.einsum("rnb,rn->rb", self.bf[:, first + 1], self.coef[:, first + 1])
-                a = np.concatenate([a, np.broadcast_to(lik.alpha0, (R, 1, B))], axis=1)
-                w = np.concatenate([w, w0[:, None]], axis=1)
+        for key, uses in enumerate(lik.uses):
+            a, w = [], []
+            for k, lo, hi in uses:
+                if k == 0:                # all from the prior: one row of summed weights
+                    a.append(np.broadcast_to(lik.alpha0, (R, 1, B)))
+                    w.append(self.weights[0][:, lo:hi].sum(axis=1, keepdims=True))
+                else:
+                    a.append(self.source(k, lo, hi))
+                    w.append(self.weights[k][:, lo:hi])
+            a, w = (np.concatenate(x, axis=1) if len(x) > 1 else x[0] for x in (a, w))
             np.matmul(a.transpose(0, 2, 1), w, out=xi)
-            _flushed(xi)
             xi *= self.table(key)
             if key in self.extra:
                 xi += self.extra[key]
