@@ -15,18 +15,40 @@ compare the two. ``rims`` gives the values at the outermost window slots from wh
 computes the window-cut bound of each step, the same way for both paths.
 
 The functions are compiled on first use and cached on disk (``cache=True``), so a new process
-loads them instead of compiling again. ``AVAILABLE`` is False when numba cannot be imported; the
-backend then uses the numpy path.
+loads them instead of compiling again (``benchmarks/optimo_bench.py`` measures both). Without
+numba the backend uses the numpy path.
 """
 
 from __future__ import annotations
 
-try:
-    import numba
-except ImportError:  # pragma: no cover - numba is a dependency; this keeps numpy-only installs
-    numba = None
+import importlib.util
+import logging
+import time
+from types import SimpleNamespace
 
-AVAILABLE = numba is not None
+log = logging.getLogger(__name__)
+
+#: Whether numba is installed; it is imported, and the loops compiled or loaded from the disk
+#: cache, only when a backend first needs them (:func:`loops`).
+AVAILABLE = importlib.util.find_spec("numba") is not None
+_LOOPS = None
+
+
+def loops() -> SimpleNamespace:
+    """The compiled loops: ``forward_step``, ``forward_target_step``, ``rims``,
+    ``backward_step``."""
+    global _LOOPS
+    if _LOOPS is None:
+        import numba
+
+        start = time.perf_counter()
+        jit = numba.njit(cache=True)
+        _LOOPS = SimpleNamespace(forward_step=jit(_forward_step),
+                                 forward_target_step=jit(_forward_target_step),
+                                 rims=jit(_rims), backward_step=jit(_backward_step))
+        log.debug("numba loops ready in %.2f s", time.perf_counter() - start)
+    return _LOOPS
+
 
 def _forward_step(alpha, R, K, N, Q, start, col, d_lo, w, pred):
     """One forward step: pred[b] = sum over sources j of alpha[j] * m[j, b - start[j]]."""
@@ -112,10 +134,3 @@ def _backward_step(beta, alpha, R, K, N, Q, start, col, d_lo, w, out):
             out[j] /= top
 
 
-if AVAILABLE:
-    forward_step = numba.njit(cache=True)(_forward_step)
-    forward_target_step = numba.njit(cache=True)(_forward_target_step)
-    rims = numba.njit(cache=True)(_rims)
-    backward_step = numba.njit(cache=True)(_backward_step)
-else:  # pragma: no cover
-    forward_step = forward_target_step = rims = backward_step = None

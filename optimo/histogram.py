@@ -190,7 +190,7 @@ class HistogramBackend:
 
     def stepper(self, prior: Belief | None = None) -> Stepper:
         """A forward filter that takes one network at a time (see :class:`Stepper`)."""
-        return Stepper(self, self.prior(prior))
+        return Stepper(self, self.prior(prior).weights)
 
 
 def _compiled_available() -> bool:
@@ -210,9 +210,10 @@ class Stepper:
     would be run again with the widest windows.
     """
 
-    def __init__(self, backend: HistogramBackend, prior: Belief) -> None:
+    def __init__(self, backend: HistogramBackend, alpha: np.ndarray) -> None:
         self.backend = backend
-        self.alpha = prior.weights
+        #: The current filtered bin probabilities (B,).
+        self.alpha = alpha
         self._tables = _Tables()
         self._cut = 0.0
         self._risk = -math.inf
@@ -227,16 +228,21 @@ class Stepper:
         return self.alpha, loglik
 
     @property
+    def can_widen(self) -> bool:
+        """False if the backend's windows are already the widest."""
+        return self.backend.tail > _WIDE_TAIL
+
+    @property
     def wants_widest(self) -> bool:
         """True where a batch filter over the steps taken so far would rerun them with the
         widest windows (the risk of the cut mass exceeds 1e-12; see the module docstring)."""
-        return self._risk > math.log(_RISK) and self.backend.tail > _WIDE_TAIL
+        return self._risk > math.log(_RISK) and self.can_widen
 
 
 def _groups(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """First index of each distinct row and, per row, the number of its group."""
-    if len(rows) == 0:
-        return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
+    if len(rows) <= 1:          # no steps, or the one step of a live update
+        return np.zeros(len(rows), dtype=int), np.zeros(len(rows), dtype=int)
     if rows.shape[1] == 1:       # one column: a plain unique is several times faster
         _, first, inverse = np.unique(rows[:, 0], return_index=True, return_inverse=True)
     else:
@@ -440,7 +446,7 @@ class _Run:
         n, B, D = hi - lo, self.b.bins, self.d_count
         R, Kd, N = np.full((n, B), _LIFT), np.full((n, D), _LIFT), np.full((n, B), _LIFT)
         scale = np.zeros(n)
-        used = [np.unique(f.group[lo:hi]) for f in self.factors]
+        used = [np.unique(f.group[lo:hi]) if n > 1 else f.group[lo:hi] for f in self.factors]
         keep = {f.keys[g] for f, u in zip(self.factors, used) for g in u.tolist() if g >= 0}
         pair_sel, pair_tabs = [], []
         for fac, uniq in zip(self.factors, used):
@@ -494,8 +500,8 @@ class _Run:
         p = self.placement[ch.lo:ch.lo + n]
         if self.b.compiled:
             out = np.empty((n, 4, B))
-            compiled.rims(ch.R, ch.K, ch.N, ch.Q, ch.q, self.starts, self.col, p, self.d_lo, w,
-                          out)
+            compiled.loops().rims(ch.R, ch.K, ch.N, ch.Q, ch.q, self.starts, self.col, p,
+                                  self.d_lo, w, out)
             return out
         slots = np.array([0, min(1, w - 1), max(w - 2, 0), w - 1])[:, None]
         dest = self.starts[p][:, None, :] + slots                        # (n, 4, B)
@@ -646,9 +652,9 @@ class _Run:
             if target is not None and target.pairwise:
                 T = self._target_table(target, k, target_cache)
                 q = np.empty(T.shape[0])
-                compiled.forward_target_step(*args, T, pred, q)
+                compiled.loops().forward_target_step(*args, T, pred, q)
             else:
-                compiled.forward_step(*args, pred)
+                compiled.loops().forward_step(*args, pred)
             scale, bits = float(ch.scale[s]), 4 * _LIFT_BITS
         else:
             m, dest, scale, bits = self._table(k)
@@ -749,8 +755,9 @@ class _Run:
             ch = self._chunk(k - k % _CHUNK)
             s, p = k - ch.lo, self.placement[k]
             out = np.empty(B)
-            compiled.backward_step(beta, alpha, ch.R[s], ch.K[s], ch.N[s], ch.Q[ch.q[s]],
-                                   self.starts[p], self.col[p], self.d_lo, self.width, out)
+            compiled.loops().backward_step(beta, alpha, ch.R[s], ch.K[s], ch.N[s],
+                                           ch.Q[ch.q[s]], self.starts[p], self.col[p],
+                                           self.d_lo, self.width, out)
             return out
         m, dest, _, _ = self._table(k)
         beta = (m * beta[dest].reshape(B, -1)).sum(axis=1)

@@ -8,6 +8,7 @@ import pandas as pd
 import pytest
 
 import optimo
+from optimo import histogram
 
 from optimo_cases import EXTREME, MODERATE, contradictory_evidence, random_evidence
 
@@ -33,17 +34,82 @@ def test_filtering_in_pieces_equals_filtering_at_once():
     assert first.loglik + second.loglik == pytest.approx(whole.loglik, rel=1e-12)
 
 
-def test_online_equals_batch():
-    rng = np.random.default_rng(2)
-    ev = random_evidence(rng, 40, pi_missing=0.1)
-    model = optimo.OPTIMo(MODERATE, window_s=3.0)
-    batch = model.filter(ev)
+def _feed(est, ev):
+    return np.array([est.update(ev.p[k], ev.i[k], ev.e[k], ev.c[k], ev.f[k])
+                     for k in range(len(ev))])
+
+
+@pytest.mark.parametrize("seed, params, compiled", [
+    (2, MODERATE, None), (3, MODERATE, False), (4, optimo.table_5_1(), None),
+    (5, optimo.table_5_1(), False), (6, MODERATE.replace(sigma_t=0.02, sigma_f=0.05), None)])
+def test_online_equals_batch(seed, params, compiled):
+    """Every update equals the batch filter over the windows consumed so far, also when the
+    estimator starts from a prior that carries the previous window's performance."""
+    rng = np.random.default_rng(seed)
+    ev = random_evidence(rng, 60, pi_missing=0.1, pf=0.3)
+    model = optimo.OPTIMo(params, optimo.HistogramBackend(compiled=compiled), window_s=3.0)
+    prior = model.filter(ev[:10]).last                  # its p is that of window 10
+    batch = model.filter(ev[10:], prior=prior)
+    est = model.online(prior=prior)
+    got = _feed(est, ev[10:])
+    np.testing.assert_allclose(got[:, 0], batch.mean, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got[:, 1], batch.std, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(est.belief.weights, batch.last.weights, rtol=0, atol=1e-14)
+    assert est.loglik == pytest.approx(batch.loglik, rel=1e-12)
+    assert est.steps == 50 and est.belief.p == ev.p[-1]
+    # and in the middle of the run too: a fresh estimator stopped after 17 windows
+    est = model.online(prior=prior)
+    _feed(est, ev[10:27])
+    part = model.filter(ev[10:27], prior=prior)
+    np.testing.assert_allclose(est.belief.weights, part.last.weights, rtol=0, atol=1e-14)
+    assert est.loglik == pytest.approx(part.loglik, rel=1e-12)
+
+
+def test_online_replays_with_the_widest_windows_where_the_batch_filter_would():
+    """Parameters and evidence for which mass cut by the windows at one step is favoured by
+    about exp(300) later (found by tests/optimo/test_batched.py): the batch filter reruns with
+    its widest windows, and after every update the estimator equals the batch filter over the
+    windows consumed so far."""
+    rng = np.random.default_rng(0)
+    ev = random_evidence(rng, 20, pc=0.4)
+    params = MODERATE.with_vector(np.array([
+        0.0647, 0.0003, -0.2878, -0.1112, -0.2743, -61398.9434, -160.5201, 0.0, 5862.4863,
+        0.0063]))
+    model = optimo.OPTIMo(params, optimo.HistogramBackend(40))
     est = model.online()
+    widened = []
     for k in range(len(ev)):
         mean, std = est.update(ev.p[k], ev.i[k], ev.e[k], ev.c[k], ev.f[k])
-        assert mean == pytest.approx(batch.mean[k], abs=1e-12)
-        assert std == pytest.approx(batch.std[k], abs=1e-12)
-    assert est.loglik == pytest.approx(batch.loglik, rel=1e-12)
+        batch = model.filter(ev[:k + 1])
+        assert mean == pytest.approx(batch.mean[-1], abs=1e-12)
+        assert std == pytest.approx(batch.std[-1], abs=1e-12)
+        np.testing.assert_allclose(est.belief.weights, batch.last.weights, rtol=0, atol=1e-14)
+        assert est.loglik == pytest.approx(batch.loglik, rel=1e-12)
+        widened.append(est.widened)
+    k = widened.index(True)
+    assert not any(widened[:k]) and all(widened[k:])
+    # without the replay it would be far off: one forward pass over all windows with the
+    # default windows alone ends about 200 nats away
+    backend = model.backend
+    narrow = histogram._Run(backend, model.network(ev), backend.prior(None))
+    assert abs(narrow.forward()[1] - est.loglik) > 100
+
+
+def test_online_with_particles_equals_its_batch_filter():
+    ev = random_evidence(np.random.default_rng(7), 8, pf=0.3)
+    model = optimo.OPTIMo(MODERATE, optimo.ParticleBackend(300, seed=1), window_s=3.0)
+    batch = model.filter(ev)
+    got = _feed(model.online(), ev)
+    np.testing.assert_allclose(got[:, 0], batch.mean, rtol=0, atol=1e-12)
+
+
+def test_online_update_rejects_bad_input():
+    est = optimo.OPTIMo(MODERATE).online()
+    with pytest.raises(ValueError, match="field p"):
+        est.update(p=1.5, i=0)
+    with pytest.raises(ValueError, match="field c"):
+        est.update(p=0.5, i=0, c=2)
+    assert est.steps == 0
 
 
 def test_smoother_last_step_equals_filter_and_beliefs_normalised():
