@@ -282,6 +282,9 @@ def test_simulate_memory_check_in_user_terms():
         simulate.check_fits(36000.0, "frontal", (160, 120), True, available=1.0 * gib)
     assert int(str(info.value).split("at most ")[1].split(" s")[0]) > 2 * most
     simulate.check_fits(3600.0, "downward", (160, 120), True, available=None)  # unknown: run
+    # a frame that alone does not fit is the resolution's fault, not the duration's
+    with pytest.raises(ValueError, match=r"--resolution 4096x4096 needs about 9.38 GiB"):
+        simulate.check_fits(1.0, "downward", (4096, 4096), True, available=1.0 * gib)
 
 
 @pytest.mark.parametrize("name,seed", [("coastline", 0), ("coastline", 3), ("course", 1)])

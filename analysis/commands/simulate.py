@@ -117,13 +117,14 @@ def check_fits(seconds: float, camera: str, size: tuple[int, int], generated_map
     if need <= available:
         return
     # what does not grow with the seconds: a frame's images and the map's margins
-    fixed = (_BYTES_PER_CAMERA_PIXEL * size[0] * size[1]
-             + (_MAP_BYTES_PER_M * 2 * _MAP_MARGIN_M if generated_map else 0.0))
+    images = _BYTES_PER_CAMERA_PIXEL * size[0] * size[1]
+    fixed = images + (_MAP_BYTES_PER_M * 2 * _MAP_MARGIN_M if generated_map else 0.0)
     per_second = _bytes_per_second(camera, generated_map)
     settings = f"{camera} camera, {size[0]}x{size[1]}"
     if fixed >= available:
-        raise ValueError(f"--resolution {size[0]}x{size[1]} needs about {_size(fixed)} of "
-                         f"memory per frame, but {_size(available)} is available")
+        raise ValueError(f"--resolution {size[0]}x{size[1]} needs about {_size(images)} of "
+                         f"memory for the images of one frame, but {_size(available)} is "
+                         "available")
     most = math.floor((available - fixed) / per_second)
     raise ValueError(f"--seconds {seconds:g} needs about {_size(need)} of memory ({settings}: "
                      f"about {_size(per_second)} per simulated second for the generated map and "
