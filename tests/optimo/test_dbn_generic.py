@@ -52,3 +52,44 @@ def test_particle_backend_runs_the_same_network():
     exact = optimo.HistogramBackend(bins=300).filter(net)
     approx = ParticleBackend(particles=4000, seed=0).filter(net)
     np.testing.assert_allclose(approx.mean, exact.mean, atol=0.02)
+
+
+class PlainTransition:
+    """Eq 5.1 through the Transition protocol only: no separable bin kernel, no bin masses,
+    so the histogram backend must build its transition tables from ``log_mass``."""
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def inputs(self):
+        return self.inner.inputs()
+
+    def log_mass(self, lo, hi, t_prev, k):
+        return self.inner.log_mass(lo, hi, t_prev, k)
+
+    def log_density(self, t, t_prev, k):
+        return self.inner.log_density(t, t_prev, k)
+
+    def window(self, t_prev, k, tail):
+        return self.inner.window(t_prev, k, tail)
+
+    def sample(self, t_prev, k, rng):
+        return self.inner.sample(t_prev, k, rng)
+
+
+@pytest.mark.parametrize("compiled", [False, None])
+def test_a_transition_without_bin_kernel_gives_the_same_beliefs(compiled):
+    """Transition tables over (source, destination) pairs multiplied with the intervention's
+    equal the separable transition, on OPTIMo's network and evidence."""
+    from optimo_cases import MODERATE, random_evidence
+
+    ev = random_evidence(np.random.default_rng(40), 40, pi_missing=0.2, pf=0.3)
+    net = build_network(MODERATE, ev)
+    plain = Network(PlainTransition(net.transition), net.observations)
+    backend = optimo.HistogramBackend(bins=100, compiled=compiled)
+    for method in (backend.filter, backend.smooth):
+        a, b = method(net), method(plain)
+        np.testing.assert_allclose(b.probs, a.probs, rtol=0, atol=1e-12)
+        assert b.loglik == pytest.approx(a.loglik, rel=1e-12)
+    a, b = backend.predict(net, "i"), backend.predict(plain, "i")
+    np.testing.assert_allclose(b.probs, a.probs, rtol=0, atol=1e-12)
