@@ -15,19 +15,19 @@ and personalises every user under the result. The algorithm is EM over the users
    order expansion (the gradient from the exact forward-backward pass, the Hessian by central
    differences of it, in one batched evaluation). Directions of negative curvature, where the data
    say nothing locally, are flattened to zero curvature.
-3. **Empirical Bayes on the pictures.** With Gaussian pictures the posterior of each u_j is
-   Gaussian and (mu, tau) has closed-form EM updates: mu is the average of the users' posterior
-   means, tau^2 the average of their squared deviations plus their posterior variances (the
-   variance term is what keeps tau from collapsing onto the spread of point estimates). A weak
-   hyperprior -- the default population counted as one pseudo-user -- keeps mu and tau defined
-   for small cohorts and for parameters no user's data inform (e.g. critiques in a data set
-   without them). These updates are iterated to convergence.
+3. **Empirical Bayes on the pictures.** With Gaussian pictures the marginal likelihood of
+   (mu, tau) -- each user's likelihood integrated over the population -- is a closed form, and
+   it is maximised directly (its gradient holds the users' posterior means and variances, the
+   variance term being what keeps tau from collapsing onto the spread of point estimates). A
+   weak hyperprior from the default population keeps mu and tau defined for small cohorts and
+   for parameters no user's data inform (e.g. critiques in a data set without them).
 4. Back to 1 with the new population, until the users' re-fitted optima agree with the
    predicted ones and the population no longer moves (usually two or three rounds).
 
 Each user's model is the last round's fit; ``CohortFit.pooled`` is one Θ fitted to all users
-together under the default population. Users are independent within a round, so ``jobs=N``
-spreads them over N processes (joblib) with identical results for every N.
+together under the hyperprior (one climb from the population centre). Users are independent
+within a round, so ``jobs=N`` spreads them over N processes (joblib) with identical results for
+every N.
 """
 
 from __future__ import annotations
@@ -162,6 +162,7 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
     predicted: list[np.ndarray] | None = None
     rounds = 0
     for rounds in range(1, max_rounds + 1):  # noqa: B007 (reported after the loop)
+        round_began = time.perf_counter()
         tasks = []
         for j, ev in enumerate(seqs):
             if predicted is None:
@@ -182,7 +183,8 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
         new, predicted = _empirical_bayes(pictures, pop, hyper)
         shift = float(np.max(np.abs(new.mean[:_SIZE] - pop.mean[:_SIZE]) / pop.sd[:_SIZE]))
         history.append({"round": rounds, "refit_vs_predicted": moved, "mean_shift": shift,
-                        "loglik": float(sum(p.loglik for p in pictures))})
+                        "loglik": float(sum(p.loglik for p in pictures)),
+                        "seconds": time.perf_counter() - round_began})
         log.info("cohort round %d: re-fits within %.3g posterior sd of the prediction, "
                  "population mean moved %.3g sd", rounds, moved, shift)
         converged = moved < tol and shift < tol
@@ -190,6 +192,7 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
         if converged:
             break
     pop = Population(pop.mean, pop.sd, window_s, sigma_t, sigma_f, len(users), "cohort", {
+        "mean_se": _mean_se(pictures, pop).tolist(),
         "rounds": rounds, "converged": bool(history[-1]["refit_vs_predicted"] < tol
                                             and history[-1]["mean_shift"] < tol),
         "history": history,
@@ -198,9 +201,11 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
     # update, which the rounds' stopping rule makes indistinguishable from the final one
     user_models = {u: m for u, m in zip(users, models)}
     pooled_model = None
+    pooled_began = time.perf_counter()
     if pooled:
-        pooled_model = fit(seqs, restarts=max(2, restarts // 3), seed=seed, population=hyper,
-                           init=[pop.centre()], **options)
+        # the population centre is a good start: the pooled optimum is nearby (one climb)
+        pooled_model = fit(seqs, restarts=0, population=hyper, init=[pop.centre()],
+                           coarse_bins=None, **options)
     summary = {
         "users": len(users),
         "steps": {str(u): len(train[u]) for u in users},
@@ -211,6 +216,7 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
         "hyperprior": hyper.source,
         "on_bounds": {str(u): m.summary["on_bounds"] for u, m in user_models.items()
                       if m.summary.get("on_bounds")},
+        "pooled_seconds": time.perf_counter() - pooled_began,
         "seconds": time.perf_counter() - began,
     }
     if not summary["converged"]:
@@ -267,38 +273,75 @@ def _picture(objective: Objective, u: np.ndarray) -> _Picture:
                     loglik=float(ll[0]))
 
 
-def _empirical_bayes(pictures: list[_Picture], pop: Population, hyper: Population,
-                     iterations: int = 500):
-    """EM for (mu, tau) given the users' quadratic pictures; returns the population and each
-    user's predicted optimum under it."""
+def _empirical_bayes(pictures: list[_Picture], pop: Population, hyper: Population):
+    """The population that maximises the users' Laplace marginal likelihood under the
+    hyperprior, and each user's predicted optimum (posterior mean) under it.
+
+    With a quadratic picture q_j(u) = l_j + g_j.(u - u_j) - (u - u_j)' C_j (u - u_j) / 2 and
+    u ~ N(mu, diag(tau^2)), the integral of exp(q_j) over the prior is Gaussian: with
+    P = diag(1 / tau^2), A = C_j + P and b = C_j u_j + g_j + P mu,
+
+        log Z_j = l_j - g_j.u_j - u_j' C_j u_j / 2 - mu' P mu / 2 + b' A^-1 b / 2
+                  + log|P| / 2 - log|A| / 2,
+
+    whose gradients are the EM quantities: d/dmu = P (m_j - mu) and d/dlog tau_k =
+    P_kk ((A^-1)_kk + (m_jk - mu_k)^2) - 1, with m_j = A^-1 b the posterior mean. The
+    hyperprior is the default population's: mu_k ~ N(mean_k, sd_k^2) and
+    log tau_k ~ N(log sd_k, 1), so a parameter no user's data inform stays where the
+    hyperprior puts it. The sum is maximised over (mu, log tau) with L-BFGS-B.
+    """
+    from scipy import optimize
+
     n = len(pictures)
+    mu0, sd0 = hyper.mean[:_SIZE], hyper.sd[:_SIZE]
+    curv = np.stack([p.curv for p in pictures])                          # (n, S, S)
+    u = np.stack([p.u for p in pictures])                                # (n, S)
+    g = np.stack([p.grad for p in pictures])
+    cu = np.einsum("nij,nj->ni", curv, u)
     lo, hi = natural_bounds(_SIZE)
-    mu, var = pop.mean[:_SIZE].copy(), pop.sd[:_SIZE].copy() ** 2
-    mu0, var0 = hyper.mean[:_SIZE], hyper.sd[:_SIZE] ** 2
-    # q_j(u) = loglik + g.(u - u_j) - (u - u_j)' C (u - u_j) / 2: its maximiser under N(mu, var)
-    # solves (C + P) u = C u_j + g + P mu
-    means = np.empty((n, _SIZE))
-    variances = np.empty((n, _SIZE))
-    for _ in range(iterations):
-        precision = 1.0 / var
-        for j, pic in enumerate(pictures):
-            a = pic.curv + np.diag(precision)
-            cov = np.linalg.inv(a)
-            means[j] = np.clip(cov @ (pic.curv @ pic.u + pic.grad + precision * mu), lo, hi)
-            variances[j] = np.minimum(np.diag(cov), var)
-        new_mu = (mu0 + means.sum(axis=0)) / (1 + n)
-        new_var = (var0 + (mu0 - new_mu) ** 2
-                   + ((means - new_mu) ** 2 + variances).sum(axis=0)) / (1 + n)
-        done = (np.max(np.abs(new_mu - mu) / np.sqrt(var)) < 1e-8
-                and np.max(np.abs(np.log(new_var / var))) < 1e-8)
-        mu, var = new_mu, new_var
-        if done:
-            break
-    mean = pop.mean.copy()
-    sd = pop.sd.copy()
-    mean[:_SIZE], sd[:_SIZE] = mu, np.sqrt(var)
+
+    def posterior(mu, log_tau):
+        prec = np.exp(-2.0 * log_tau)
+        a = curv + prec[None, :, None] * np.eye(_SIZE)[None]
+        cov = np.linalg.inv(a)
+        b = cu + g + prec * mu
+        m = np.einsum("nij,nj->ni", cov, b)
+        return prec, a, cov, b, m
+
+    def objective(x):
+        mu, log_tau = x[:_SIZE], x[_SIZE:]
+        prec, a, cov, b, m = posterior(mu, log_tau)
+        logdet = np.linalg.slogdet(a)[1]
+        value = np.sum(0.5 * np.einsum("ni,ni->n", b, m) - 0.5 * logdet) \
+            - 0.5 * n * np.sum(prec * mu**2) + 0.5 * n * np.sum(np.log(prec))
+        g_mu = np.sum(prec * (m - mu), axis=0)
+        var = np.einsum("nii->ni", cov)
+        g_tau = np.sum(prec * (var + (m - mu) ** 2) - 1.0, axis=0)
+        # hyperprior
+        value -= 0.5 * np.sum(((mu - mu0) / sd0) ** 2 + (log_tau - np.log(sd0)) ** 2)
+        g_mu -= (mu - mu0) / sd0**2
+        g_tau -= log_tau - np.log(sd0)
+        return -value, -np.concatenate([g_mu, g_tau])
+
+    x0 = np.concatenate([pop.mean[:_SIZE], np.log(pop.sd[:_SIZE])])
+    bounds = list(zip(lo, hi)) + [(math.log(1e-6), math.log(1e6))] * _SIZE
+    res = optimize.minimize(objective, x0, jac=True, method="L-BFGS-B", bounds=bounds,
+                            options={"maxiter": 2000, "ftol": 1e-14, "gtol": 1e-9})
+    mu, log_tau = res.x[:_SIZE], res.x[_SIZE:]
+    means = np.clip(posterior(mu, log_tau)[4], lo, hi)
+    mean, sd = pop.mean.copy(), pop.sd.copy()
+    mean[:_SIZE], sd[:_SIZE] = mu, np.exp(log_tau)
     new = Population(mean, sd, pop.window_s, pop.sigma_t, pop.sigma_f, n, "cohort")
     return new, list(means)
+
+
+def _mean_se(pictures: list[_Picture], pop: Population) -> np.ndarray:
+    """Standard error of the population mean per natural coordinate: each user's coordinate
+    estimates it with variance tau^2 plus the inverse curvature of their likelihood there."""
+    var = pop.sd[:_SIZE] ** 2
+    with np.errstate(divide="ignore"):
+        noise = np.stack([1.0 / np.maximum(np.diag(p.curv), 0.0) for p in pictures])
+    return 1.0 / np.sqrt(np.sum(1.0 / (var + noise), axis=0))
 
 
 def _mahalanobis(u: np.ndarray, predicted: np.ndarray, curv: np.ndarray,

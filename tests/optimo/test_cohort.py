@@ -1,0 +1,106 @@
+"""Cohort fits: the empirical-Bayes step against the Gaussian marginal likelihood, determinism
+over processes, populations as files, and a new user personalised from a population."""
+
+import numpy as np
+import pytest
+from scipy import optimize
+
+import datasets
+import optimo
+from optimo import population as natural
+from optimo.cohort import _empirical_bayes, _Picture
+
+N = len(optimo.PERSONAL)
+
+
+def test_empirical_bayes_maximises_the_gaussian_marginal_likelihood():
+    # users whose log-likelihoods are exactly quadratic: y_j observed with precision c_j around
+    # u_j ~ N(mu, tau^2), so y_j ~ N(mu, tau^2 + 1/c_j) and (mu, tau) has a marginal likelihood
+    # that scipy can maximise directly
+    rng = np.random.default_rng(0)
+    n = 800
+    mu, tau = rng.uniform(-4, -1, N), rng.uniform(0.5, 2.0, N)   # inside the natural bounds
+    c = rng.uniform(0.2, 5.0, (n, N))
+    y = mu + rng.normal(size=(n, N)) * np.sqrt(tau**2 + 1 / c)
+    pictures = [_Picture(u=y[j], grad=np.zeros(N), curv=np.diag(c[j]), loglik=0.0)
+                for j in range(n)]
+    hyper = optimo.Population(np.zeros(12), np.full(12, 5.0))
+    pop, predicted = _empirical_bayes(pictures, hyper, hyper)
+    for k in range(N):
+        def nll(x, k=k):
+            var = np.exp(2 * x[1]) + 1 / c[:, k]
+            # the hyperprior: mu ~ N(0, 5^2), log tau ~ N(log 5, 1)
+            hyperprior = 0.5 * (x[0] / 5.0) ** 2 + 0.5 * (x[1] - np.log(5.0)) ** 2
+            return 0.5 * np.sum(np.log(var) + (y[:, k] - x[0]) ** 2 / var) + hyperprior
+        best = optimize.minimize(nll, [0.0, 0.0], method="Nelder-Mead",
+                                 options={"xatol": 1e-8, "fatol": 1e-10}).x
+        assert pop.mean[k] == pytest.approx(best[0], abs=1e-4)
+        assert pop.sd[k] == pytest.approx(np.exp(best[1]), rel=1e-4)
+    # each user's predicted optimum is the Gaussian posterior mean
+    prec = c[0] + 1 / pop.sd[:N] ** 2
+    np.testing.assert_allclose(predicted[0], (c[0] * y[0] + pop.mean[:N] / pop.sd[:N] ** 2)
+                               / prec, rtol=1e-6, atol=1e-9)
+
+
+def test_the_hyperprior_keeps_uninformed_parameters_where_it_puts_them():
+    # no user's data says anything about the last coordinates: they stay at the hyperprior
+    n = 5
+    curv = np.diag([1.0] * 7 + [0.0] * 3)
+    pictures = [_Picture(u=np.full(N, float(j)), grad=np.zeros(N), curv=curv, loglik=0.0)
+                for j in range(n)]
+    hyper = optimo.default_population()
+    pop, _ = _empirical_bayes(pictures, hyper, hyper)
+    np.testing.assert_allclose(pop.mean[7:10], hyper.mean[7:10], atol=1e-5)
+    np.testing.assert_allclose(pop.sd[7:10], hyper.sd[7:10], rtol=1e-5)
+    # the informed ones move from the hyperprior's centre towards the users' average of 2
+    assert np.all(np.abs(pop.mean[:7] - 2.0) < np.abs(hyper.mean[:7] - 2.0))
+
+
+@pytest.fixture(scope="module")
+def small_cohort():
+    users = datasets.sample_cohort(3, seed=5, window_s=3.0, sessions=4)
+    return {u.user: u.evidence for u in users}
+
+
+def test_cohort_fit_is_the_same_for_any_number_of_processes(small_cohort):
+    kw = dict(restarts=2, seed=1, bins=60, coarse_bins=30, max_rounds=3, pooled=False)
+    one = optimo.fit_cohort(small_cohort, jobs=1, **kw)
+    two = optimo.fit_cohort(small_cohort, jobs=2, **kw)
+    np.testing.assert_array_equal(one.population.mean, two.population.mean)
+    np.testing.assert_array_equal(one.population.sd, two.population.sd)
+    for user in small_cohort:
+        assert one.models[user].params == two.models[user].params
+    assert set(one.table().index) == set(small_cohort)
+    assert one.population.source == "cohort" and one.population.users == 3
+    assert len(one.population.summary["mean_se"]) == N
+
+
+def test_population_files_round_trip(tmp_path):
+    pop = optimo.default_population(6.0).widened(0.5)
+    pop.save(tmp_path / "pop.json")
+    back = optimo.Population.load(tmp_path / "pop.json")
+    np.testing.assert_array_equal(back.mean, pop.mean)
+    np.testing.assert_array_equal(back.sd, pop.sd)
+    assert back.window_s == 6.0 and back.centre() == pop.centre()
+    (tmp_path / "bad.json").write_text('{"format": "optimo-population", "version": 99}')
+    with pytest.raises(ValueError, match="version"):
+        optimo.Population.load(tmp_path / "bad.json")
+    with pytest.raises(ValueError, match="sd"):
+        optimo.Population(np.zeros(12), np.zeros(12))
+    model = optimo.OPTIMo.from_population(pop)
+    assert model.params == pop.centre() and model.window_s == 6.0
+    model.save(tmp_path / "model.json")
+    assert optimo.OPTIMo.load(tmp_path / "model.json").population.window_s == 6.0
+
+
+def test_natural_scale_round_trips_and_its_jacobian():
+    rng = np.random.default_rng(2)
+    u = optimo.default_population().sample(rng, 50, 12)
+    theta = natural.from_natural(u)
+    np.testing.assert_allclose(natural.to_natural(theta), u, rtol=1e-9, atol=1e-9)
+    h = 1e-6
+    numeric = (natural.from_natural(u + h) - natural.from_natural(u - h)) / (2 * h)
+    np.testing.assert_allclose(natural.jacobian(u), numeric, rtol=1e-5, atol=1e-12)
+    # the misclick rate never reaches 0, where an observed critique could be impossible
+    lo, hi = natural.natural_bounds(10)
+    assert natural.from_natural(lo)[9] > 0
