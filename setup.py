@@ -15,6 +15,7 @@ setup(
     install_requires=[
         "numpy>=1.24",
         "scipy>=1.15",  # L-BFGS-B without shared state: restarts run side by side
+        "numba>=0.61",  # compiled loops of the histogram backend (optimo.compiled)
         "pandas>=2.0",
         "statsmodels>=0.14",
         "filterpy>=1.4.5",

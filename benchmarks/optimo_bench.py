@@ -1,8 +1,17 @@
-"""Time OPTIMo's inference and personalisation against the plain dense recursions.
+"""Time OPTIMo's inference and personalisation against references measured in the same run.
 
-* histogram filter and filter+smoother per step at B = 300 on K = 1000 steps of frame-log
-  evidence sampled from the DBN (``datasets.sample_user``), next to ``optimo.reference``'s dense
-  B x B transcription of eqs 5.1-5.7 on the same evidence, printed as ratios (> 1 = faster);
+Evidence is sampled from the DBN (``datasets.sample_user``, the cohort centre's parameters,
+W = 3 s, B = 300 bins). Ratios are reference time over ours (> 1 = faster).
+
+* online update: the median (and 90th percentile) time of ``OnlineEstimator.update`` over the
+  windows, next to one step of the dense reference (``optimo.reference.dense_filter`` on the
+  window, from the previous belief) and next to a batch ``model.filter`` of one window from
+  the previous belief (what each update did before the estimator kept its tables);
+* filter + smoother on the first 100 and on all K windows, next to ``optimo.reference``'s
+  dense B x B transcription of eqs 5.1-5.7 (timed on ``--dense-steps`` windows; its cost per
+  window is constant), for the compiled loops and the numpy path;
+* the first call's cost of the compiled loops in a fresh process: with an empty numba cache
+  (compiling) and with the cache that run left behind (loading);
 * the particle backend on the same evidence (N = 2000, M = 200 smoother paths);
 * the likelihood and gradient of 10 parameter vectors on one user's 100 steps: the batched
   engine (``optimo.batched``, all 10 in one pass) against the exact backend one by one;
@@ -10,72 +19,157 @@
   training log-likelihood next to that of the true parameters; with ``--users N``, also the
   spread of that time over N users of a sampled cohort.
 
-    python benchmarks/optimo_bench.py [--steps 1000] [--dense-steps 200] [--restarts 10]
-                                      [--users 8]
+    python benchmarks/optimo_bench.py [--steps 1000] [--dense-steps 100] [--restarts 10]
+                                      [--users 8] [--only online,inference,compile]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
 
 import datasets
 import optimo
-from optimo import em
+from optimo import compiled, em
 from optimo.batched import BatchedLikelihood
 from optimo.particle import ParticleBackend
 from optimo.reference import dense_filter, dense_smooth
 
 from optimo_particle_bench import best_of  # this folder is on sys.path when run as a script
 
+SECTIONS = ("online", "inference", "compile", "particle", "batched", "fit")
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=1000)
-    ap.add_argument("--dense-steps", type=int, default=200,
-                    help="steps given to the dense reference (its cost per step is constant)")
-    ap.add_argument("--restarts", type=int, default=10)
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--users", type=int, default=0,
-                    help="also personalise this many users of a sampled cohort")
-    args = ap.parse_args()
-    print(f"one process, {os.cpu_count()} cores visible; times are best of {args.repeats}")
 
-    params = datasets.synthetic.cohort_base()
-    sessions = int(np.ceil(args.steps * 3.0 / 60.0))
-    user = datasets.sample_user(params, window_s=3.0, sessions=sessions, session_s=60.0, seed=0)
-    ev = user.evidence[: args.steps]
-    K = len(ev)
-    hist = optimo.OPTIMo(params)
-    part = optimo.OPTIMo(params, ParticleBackend(2000, seed=0, smoother_trajectories=200))
+def _steps(ev: optimo.Evidence):
+    return list(zip(ev.p, ev.i, ev.e, ev.c, ev.f))
 
-    d = ev[: args.dense_steps]
+
+def online_section(params: optimo.Params, ev: optimo.Evidence) -> None:
+    """Median update time of the online estimator against per-window references."""
+    rows = []
+    for label, path in (("online update (compiled)", True), ("online update (numpy)", False)):
+        if path and not compiled.usable():
+            continue
+        model = optimo.OPTIMo(params, optimo.HistogramBackend(compiled=path), window_s=3.0)
+        model.filter(ev[:2])                      # load the compiled loops outside the timing
+        est = model.online()
+        times = []
+        for row in _steps(ev):
+            t0 = time.perf_counter()
+            est.update(*row)
+            times.append(time.perf_counter() - t0)
+        rows.append((label, np.array(times)))
+    for label, backend in (("batch filter of each window", optimo.HistogramBackend()),
+                           ("same, widest windows", optimo.HistogramBackend().widest())):
+        model = optimo.OPTIMo(params, backend, window_s=3.0)
+        last, times = None, []
+        for k in range(len(ev)):
+            t0 = time.perf_counter()
+            last = model.filter(ev[k:k + 1], prior=last).last
+            times.append(time.perf_counter() - t0)
+        rows.append((label, np.array(times)))
+        if last is not None and backend.tail > 1e-300:
+            per_window = times
+    alpha, dense = np.full(300, 1 / 300), []
+    for k in range(min(len(ev), 100)):
+        d = ev[k:k + 1]
+        t0 = time.perf_counter()
+        probs, _, _ = dense_filter(params, d.p, d.i, d.e, d.c, d.f, prior=alpha)
+        dense.append(time.perf_counter() - t0)
+        alpha = probs[-1]
+    rows.append(("dense step (reference)", np.array(dense)))
+    ref_batch, ref_dense = np.median(per_window), np.median(dense)
+    print(f"\nonline update, B = 300, {len(ev)} windows (dense step on {len(dense)})")
+    print(f"{'':32s}{'median ms':>10s}{'p90 ms':>9s}{'batch/ours':>12s}{'dense/ours':>12s}")
+    for label, t in rows:
+        med = np.median(t)
+        print(f"{label:32s}{med * 1e3:10.3f}{np.percentile(t, 90) * 1e3:9.3f}"
+              f"{ref_batch / med:12.1f}{ref_dense / med:12.1f}")
+
+
+def inference_section(params: optimo.Params, ev: optimo.Evidence, dense_steps: int,
+                      repeats: int) -> None:
+    """Filter + smoother on 100 and on all windows against the dense reference."""
+    d = ev[:dense_steps]
     arrays = (d.p, d.i, d.e, d.c, d.f)
     t_df, (ref, _, _) = best_of(lambda: dense_filter(params, *arrays), 1)
     t_ds, _ = best_of(lambda: dense_smooth(params, *arrays), 1)
     dense_f, dense_s = t_df / len(d), t_ds / len(d)
-    err = np.abs(hist.filter(d).probs - ref).max()
+    print(f"\nfilter and filter+smoother, B = 300 (dense reference timed on {len(d)} windows: "
+          f"{dense_f * 1e3:.2f} ms per window filtered, {dense_s * 1e3:.2f} filtered and "
+          "smoothed)")
+    print(f"{'':36s}{'windows':>8s}{'ms':>10s}{'dense/ours':>12s}{'max |diff|':>12s}")
+    for path in (True, False):
+        if path and not compiled.usable():
+            continue
+        model = optimo.OPTIMo(params, optimo.HistogramBackend(compiled=path))
+        name = "compiled" if path else "numpy"
+        err = np.abs(model.filter(d).probs - ref).max()
+        for K in sorted({min(100, len(ev)), len(ev)}):
+            part = ev[:K]
+            t_f, _ = best_of(lambda p=part, m=model: m.filter(p), repeats)
+            t_s, _ = best_of(lambda p=part, m=model: m.smooth(p), repeats)
+            print(f"{f'histogram filter ({name})':36s}{K:8d}{t_f * 1e3:10.1f}"
+                  f"{dense_f * K / t_f:12.1f}{err:12.1e}")
+            print(f"{f'histogram filter+smoother ({name})':36s}{K:8d}{t_s * 1e3:10.1f}"
+                  f"{dense_s * K / t_s:12.1f}")
 
-    t_hf, _ = best_of(lambda: hist.filter(ev), args.repeats)
-    t_hs, _ = best_of(lambda: hist.smooth(ev), args.repeats)
+
+_FIRST_CALL = """
+import time
+t0 = time.perf_counter()
+import datasets, optimo
+ev = datasets.sample_user(datasets.synthetic.cohort_base(), window_s=3.0, sessions=5,
+                          session_s=60.0, seed=0).evidence
+model = optimo.OPTIMo(datasets.synthetic.cohort_base())
+t1 = time.perf_counter()
+model.smooth(ev)
+t2 = time.perf_counter()
+model.smooth(ev)
+t3 = time.perf_counter()
+print(t1 - t0, t2 - t1, t3 - t2)
+"""
+
+
+def compile_section() -> None:
+    """First-call cost of the compiled loops in fresh processes: cold cache, then warm."""
+    if not compiled.usable():
+        print("\nnumba is not installed: the histogram backend runs its numpy path")
+        return
+    print("\nfirst filter+smoother (100 windows) in a fresh process, compiled loops")
+    print(f"{'':34s}{'import s':>9s}{'first s':>9s}{'second s':>9s}")
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        for label in ("empty numba cache (compiles)", "numba cache on disk (loads)"):
+            out = subprocess.run([sys.executable, "-c", _FIRST_CALL], env=env, check=True,
+                                 capture_output=True, text=True).stdout.split()
+            t_import, t_first, t_second = map(float, out)
+            print(f"{label:34s}{t_import:9.2f}{t_first:9.2f}{t_second:9.3f}")
+
+
+def particle_section(params: optimo.Params, ev: optimo.Evidence, dense_steps: int) -> None:
+    d = ev[:dense_steps]
+    arrays = (d.p, d.i, d.e, d.c, d.f)
+    t_df, _ = best_of(lambda: dense_filter(params, *arrays), 1)
+    t_ds, _ = best_of(lambda: dense_smooth(params, *arrays), 1)
+    part = optimo.OPTIMo(params, ParticleBackend(2000, seed=0, smoother_trajectories=200))
     t_pf, _ = best_of(lambda: part.filter(ev), 1)
     t_ps, _ = best_of(lambda: part.smooth(ev), 1)
-
-    print(f"\nK = {K} steps, B = 300 bins (dense reference on {len(d)} steps; "
-          f"max |histogram - dense| = {err:.1e})")
+    K = len(ev)
+    print(f"\nparticle backend on {K} windows")
     print(f"{'':34s}{'ms/step':>10s}{'dense/ours':>12s}")
-    print(f"{'dense filter':34s}{dense_f * 1e3:10.3f}{1.0:12.1f}")
-    print(f"{'dense filter+smoother':34s}{dense_s * 1e3:10.3f}{1.0:12.1f}")
-    for name, t, ref_t in (("histogram filter", t_hf, dense_f),
-                           ("histogram filter+smoother", t_hs, dense_s),
-                           ("particle filter (N=2000)", t_pf, dense_f),
-                           ("particle filter+smoother (M=200)", t_ps, dense_s)):
+    for name, t, ref_t in (("particle filter (N=2000)", t_pf, t_df / len(d)),
+                           ("particle filter+smoother (M=200)", t_ps, t_ds / len(d))):
         print(f"{name:34s}{t / K * 1e3:10.3f}{ref_t / (t / K):12.1f}")
 
-    train, test = user.evidence.sessions(0, 5), user.evidence.sessions(5, 10)
+
+def batched_section(train: optimo.Evidence, repeats: int) -> None:
     rng = np.random.default_rng(1)
     points = [em.random_params(rng, window_s=3.0) for _ in range(10)]
     print(f"\nlikelihood + gradient of {len(points)} parameter vectors on {len(train)} steps")
@@ -83,20 +177,24 @@ def main() -> None:
     for bins in (60, 300):
         exact = optimo.HistogramBackend(bins)
         t_ex, ref = best_of(lambda b=exact: [em.loglik_gradient([train], p, b) for p in points],
-                            args.repeats)
+                            repeats)
         lik = BatchedLikelihood([train], bins)
         t_b, (ll, _, ok) = best_of(lambda f=lik: f(np.stack([p.vector() for p in points])),
-                                   args.repeats)
+                                   repeats)
         err = max(abs(a - r[0]) for a, r in zip(ll, ref))
         print(f"{f'exact backend, B={bins}':34s}{t_ex / len(points) * 1e3:10.2f}{1.0:12.1f}")
         print(f"{f'batched, B={bins} ({ok.sum()} certified)':34s}"
               f"{t_b / len(points) * 1e3:10.2f}{t_ex / t_b:12.1f}   max |loglik diff| {err:.1e}")
+
+
+def fit_section(params: optimo.Params, user, restarts: int, users: int) -> None:
+    train, test = user.evidence.sessions(0, 5), user.evidence.sessions(5, 10)
     t0 = time.perf_counter()
-    fitted = optimo.fit(train, restarts=args.restarts, seed=0, window_s=3.0)
+    fitted = optimo.fit(train, restarts=restarts, seed=0, window_s=3.0)
     t_fit = time.perf_counter() - t0
     true_model = optimo.OPTIMo(params)
     truth = true_model.filter(train).loglik
-    print(f"\npersonalising one user ({len(train)} steps, {args.restarts} restarts): "
+    print(f"\npersonalising one user ({len(train)} steps, {restarts} restarts): "
           f"{t_fit:.1f} s; training loglik {fitted.summary['loglik']:.2f} "
           f"(true parameters {truth:.2f})")
     print("held-out sessions 6-10, predicted from the last training belief (§5.3.1):")
@@ -105,19 +203,56 @@ def main() -> None:
     for label, model in (("fitted", fitted), ("true parameters", true_model)):
         scores = optimo.evaluate(model, train, test).as_dict()
         print(f"{label:18s}" + "".join(f"{scores[n]:11.3f}" for n in names))
-    if args.users:
-        cohort = datasets.sample_cohort(args.users, seed=7, window_s=3.0, sessions=10,
+    if users:
+        cohort = datasets.sample_cohort(users, seed=7, window_s=3.0, sessions=10,
                                         session_s=60.0)
         times, below = [], 0
         for u in cohort:
             part = u.evidence.sessions(0, 5)
             t0 = time.perf_counter()
-            model = optimo.fit(part, restarts=args.restarts, seed=0, window_s=3.0)
+            model = optimo.fit(part, restarts=restarts, seed=0, window_s=3.0)
             times.append(time.perf_counter() - t0)
             below += model.summary["loglik"] < optimo.OPTIMo(u.params).filter(part).loglik
-        print(f"\npersonalising {len(cohort)} cohort users ({args.restarts} restarts each): "
+        print(f"\npersonalising {len(cohort)} cohort users ({restarts} restarts each): "
               f"min {min(times):.1f} s, median {np.median(times):.1f} s, max {max(times):.1f} s;"
               f" {below} of {len(cohort)} below the true parameters' training likelihood")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--dense-steps", type=int, default=100,
+                    help="windows given to the dense reference (its cost per window is constant)")
+    ap.add_argument("--restarts", type=int, default=10)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--users", type=int, default=0,
+                    help="also personalise this many users of a sampled cohort")
+    ap.add_argument("--only", default=",".join(SECTIONS),
+                    help=f"comma-separated sections to run, of {','.join(SECTIONS)}")
+    args = ap.parse_args()
+    only = set(args.only.split(","))
+    if only - set(SECTIONS):
+        ap.error(f"--only: unknown sections {sorted(only - set(SECTIONS))}")
+    print(f"one process, {os.cpu_count()} cores visible; times are best of {args.repeats} "
+          "unless a median is shown; load average "
+          + " ".join(f"{x:.1f}" for x in os.getloadavg()))
+
+    params = datasets.synthetic.cohort_base()
+    sessions = int(np.ceil(args.steps * 3.0 / 60.0))
+    user = datasets.sample_user(params, window_s=3.0, sessions=sessions, session_s=60.0, seed=0)
+    ev = user.evidence[: args.steps]
+    if "online" in only:
+        online_section(params, ev)
+    if "inference" in only:
+        inference_section(params, ev, args.dense_steps, args.repeats)
+    if "compile" in only:
+        compile_section()
+    if "particle" in only:
+        particle_section(params, ev, args.dense_steps)
+    if "batched" in only:
+        batched_section(user.evidence.sessions(0, 5), args.repeats)
+    if "fit" in only:
+        fit_section(params, user, args.restarts, args.users)
 
 
 if __name__ == "__main__":

@@ -15,8 +15,8 @@ compare the two. ``rims`` gives the values at the outermost window slots from wh
 computes the window-cut bound of each step, the same way for both paths.
 
 The functions are compiled on first use and cached on disk (``cache=True``), so a new process
-loads them instead of compiling again (``benchmarks/optimo_bench.py`` measures both). Without
-numba the backend uses the numpy path.
+loads them instead of compiling again (``benchmarks/optimo_bench.py`` measures both). Where numba
+cannot be imported the backend uses the numpy path.
 """
 
 from __future__ import annotations
@@ -28,10 +28,22 @@ from types import SimpleNamespace
 
 log = logging.getLogger(__name__)
 
-#: Whether numba is installed; it is imported, and the loops compiled or loaded from the disk
-#: cache, only when a backend first needs them (:func:`loops`).
-AVAILABLE = importlib.util.find_spec("numba") is not None
 _LOOPS = None
+_USABLE = None
+
+
+def usable() -> bool:
+    """Whether numba can be imported (tried once; a failure is logged and the numpy path used)."""
+    global _USABLE
+    if _USABLE is None:
+        try:
+            import numba  # noqa: F401
+            _USABLE = True
+        except Exception as exc:    # absent, or built against another numpy
+            if importlib.util.find_spec("numba") is not None:
+                log.warning("numba cannot be imported (%s); using the numpy path", exc)
+            _USABLE = False
+    return _USABLE
 
 
 def loops() -> SimpleNamespace:

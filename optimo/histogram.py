@@ -102,14 +102,21 @@ class HistogramBackend:
             raise ValueError(f"bins must be an integer >= 2, got {bins!r}")
         if not 0 < tail <= 1e-16:
             raise ValueError(f"tail must be in (0, 1e-16], got {tail!r}")
-        if compiled and not _compiled_available():
+        if compiled and not _compiled_usable():
             raise ValueError("compiled=True needs numba, which cannot be imported")
         self.bins = int(bins)
         self.tail = float(tail)
         self.table_budget = int(table_budget)
-        self.compiled = _compiled_available() if compiled is None else bool(compiled)
+        self._compiled = None if compiled is None else bool(compiled)
         self.centres = (np.arange(self.bins) + 0.5) / self.bins
         self.edges = np.arange(self.bins + 1) / self.bins
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the steps run in the compiled loops (decided on first use by default)."""
+        if self._compiled is None:
+            self._compiled = _compiled_usable()
+        return self._compiled
 
     def settings(self) -> dict:
         return {"backend": "histogram", "bins": self.bins}
@@ -130,7 +137,7 @@ class HistogramBackend:
         if self.tail <= _WIDE_TAIL:
             return self
         return HistogramBackend(self.bins, tail=_WIDE_TAIL, table_budget=self.table_budget,
-                                compiled=self.compiled)
+                                compiled=self._compiled)
 
     def _widened(self, run: _Run) -> HistogramBackend | None:
         """The backend to run again with, if cut mass could matter in ``run`` (see _RISK)."""
@@ -193,8 +200,8 @@ class HistogramBackend:
         return Stepper(self, self.prior(prior).weights)
 
 
-def _compiled_available() -> bool:
-    return compiled.AVAILABLE
+def _compiled_usable() -> bool:
+    return compiled.usable()
 
 
 class Stepper:

@@ -15,7 +15,7 @@ from optimo.reference import dense_filter, dense_predict, dense_smooth
 from optimo_cases import EXTREME, MODERATE, contradictory_evidence, random_evidence
 
 #: Both ways of running the histogram's steps: numpy (the reference) and the numba loops.
-PATHS = [False, pytest.param(True, marks=pytest.mark.skipif(not compiled.AVAILABLE,
+PATHS = [False, pytest.param(True, marks=pytest.mark.skipif(not compiled.usable(),
                                                             reason="numba not installed"))]
 
 
@@ -77,7 +77,7 @@ def test_matches_brute_force_enumeration(seed):
     params = MODERATE.replace(sigma_t=0.3, w_tb=0.05, w_id=-5.0)  # wide kernel: all bins reachable
     ev = random_evidence(rng, 4, pc=0.6, pf=0.5)
     filtered, smoothed, loglik = _brute_force(params, ev, bins=4)
-    for path in (False, True) if compiled.AVAILABLE else (False,):
+    for path in (False, True) if compiled.usable() else (False,):
         model = optimo.OPTIMo(params, optimo.HistogramBackend(bins=4, compiled=path))
         f = model.filter(ev)
         s = model.smooth(ev)
@@ -102,7 +102,7 @@ def test_matches_dense_reference_at_300_bins(case):
     ref_s, _ = dense_smooth(params, *args)
     ref_p = {target: dense_predict(params, target, *args) for target in "icf"}
     centres = (np.arange(300) + 0.5) / 300
-    for path in (False, True) if compiled.AVAILABLE else (False,):
+    for path in (False, True) if compiled.usable() else (False,):
         model = optimo.OPTIMo(params, optimo.HistogramBackend(compiled=path))
         f = model.filter(ev)
         np.testing.assert_allclose(f.probs, ref, atol=1e-10)
@@ -149,7 +149,7 @@ def test_full_grid_step_where_the_window_cannot_hold_the_evidence():
     run = histogram._Run(backend, optimo.OPTIMo(params).network(ev, prior), prior)
     run.forward()
     assert run.dense_steps == {2, 4}
-    for path in (False, True) if compiled.AVAILABLE else (False,):
+    for path in (False, True) if compiled.usable() else (False,):
         model = optimo.OPTIMo(params, optimo.HistogramBackend(compiled=path))
         result = model.filter(ev, prior=prior)
         np.testing.assert_allclose(result.probs, ref, atol=1e-10)
@@ -182,7 +182,7 @@ def _path_cases():
     ]
 
 
-@pytest.mark.skipif(not compiled.AVAILABLE, reason="numba not installed")
+@pytest.mark.skipif(not compiled.usable(), reason="numba not installed")
 @pytest.mark.parametrize("case", range(6))
 def test_compiled_loops_equal_the_numpy_path(case):
     params, ev, prior, bins = _path_cases()[case]
@@ -208,7 +208,7 @@ def test_compiled_loops_equal_the_numpy_path(case):
     assert np.abs(diff).max() < 2e-12
 
 
-@pytest.mark.skipif(not compiled.AVAILABLE, reason="numba not installed")
+@pytest.mark.skipif(not compiled.usable(), reason="numba not installed")
 def test_compiled_window_rims_equal_numpy():
     """The values at the outermost window slots, from which the window-cut bound is computed,
     are the same products on both paths."""
