@@ -98,8 +98,8 @@ def inference_section(params: optimo.Params, ev: optimo.Evidence, dense_steps: i
     """Filter + smoother on 100 and on all windows against the dense reference."""
     d = ev[:dense_steps]
     arrays = (d.p, d.i, d.e, d.c, d.f)
-    t_df, (ref, _, _) = best_of(lambda: dense_filter(params, *arrays), 1)
-    t_ds, _ = best_of(lambda: dense_smooth(params, *arrays), 1)
+    t_df, (ref, _, _) = best_of(lambda: dense_filter(params, *arrays), repeats)
+    t_ds, _ = best_of(lambda: dense_smooth(params, *arrays), repeats)
     dense_f, dense_s = t_df / len(d), t_ds / len(d)
     print(f"\nfilter and filter+smoother, B = 300 (dense reference timed on {len(d)} windows: "
           f"{dense_f * 1e3:.2f} ms per window filtered, {dense_s * 1e3:.2f} filtered and "
