@@ -1,17 +1,23 @@
-"""The batched likelihood equals the exact histogram backend, row by row, or says it cannot."""
+"""The batched likelihood equals the exact histogram backend, row by row, or says it cannot.
+
+Two references: the histogram backend (likelihood and gradient, through em.loglik_gradient) and,
+for the likelihood, ``independent_sampler.grid_loglik``, a full-grid log-space recursion whose
+CPDs are written out from eqs 5.1-5.4 without optimo.cpds. The batched engine and the histogram
+backend both build on optimo.cpds, so only the second reference would notice a mistake shared
+through it.
+"""
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy.special import logsumexp
 
 import optimo
 from optimo import em
 from optimo.batched import BatchedLikelihood
-from optimo.cpds import build_network
 from optimo.params import PERSONAL
 
+import independent_sampler as ind
 from optimo_cases import MODERATE, random_evidence
 
 #: Parameter sets that stress each part of the engine: moderate ones, Table 5-1's extreme
@@ -44,6 +50,9 @@ def test_equals_the_exact_backend_on_every_case(bins):
     for n, params in enumerate(CASES):
         ref_ll, ref_grad = _exact(seqs, params, bins)
         assert ll[n] == pytest.approx(ref_ll, rel=1e-11, abs=1e-9), n
+        if bins == 60:
+            oracle = sum(ind.grid_loglik(params, ev, bins) for ev in seqs)
+            assert ll[n] == pytest.approx(oracle, rel=1e-10, abs=1e-8), n
         # the exact backend drops pair posteriors below 1e-12; agreement is limited by that
         np.testing.assert_allclose(grad[n], ref_grad, rtol=1e-6,
                                    atol=1e-6 * (1 + np.abs(ref_grad).max()), err_msg=str(n))
@@ -62,6 +71,9 @@ def test_random_restart_points_and_a_prior_over_t0():
         ref_ll, ref_grad = _exact([ev], params, 100, prior)
         assert ok[n]
         assert ll[n] == pytest.approx(ref_ll, rel=1e-11, abs=1e-9)
+        if n < 4:   # the prior's p is p_0 of the first step; the oracle reads it the same way
+            oracle = ind.grid_loglik(params, ev, 100, prior)
+            assert ll[n] == pytest.approx(oracle, rel=1e-10, abs=1e-8)
         np.testing.assert_allclose(grad[n], ref_grad, rtol=1e-6, atol=1e-7)
 
 
@@ -120,25 +132,28 @@ def test_rejects_bad_tails():
         BatchedLikelihood([ev], 50, tails=(0.1,))
 
 
-def _log_space_loglik(params, ev, bins):
-    """Independent oracle: the forward recursion on the full grid, entirely in log space."""
-    net = build_network(params, ev)
-    c, edges = (np.arange(bins) + 0.5) / bins, np.arange(bins + 1) / bins
-    log_alpha, total = np.full(bins, -np.log(bins)), 0.0
-    for k in range(len(ev)):
-        log_m = net.transition.log_mass(edges[None, :-1], edges[None, 1:], c[:, None],
-                                        np.array([[k]]))
-        for obs in net.observations:
-            if not np.isnan(obs.values[k]):
-                log_m = log_m + obs.log_factor(np.array([[obs.values[k]]]), c[None, :],
-                                               c[:, None], np.array([[k]]))
-        log_pred = logsumexp(log_alpha[:, None] + log_m, axis=0)
-        step = logsumexp(log_pred)
-        if not np.isfinite(step):     # impossible evidence
-            return -np.inf
-        total += step
-        log_alpha = log_pred - step
-    return total
+def test_sampled_users_and_gradient_against_the_independent_oracle():
+    # evidence drawn from the model by the independent sampler, at the true parameters and at
+    # points around them; the gradient against central differences of the oracle
+    users = ind.sample_cohort(3, seed=21, sessions=2, windows_per_session=15)
+    rng = np.random.default_rng(2)
+    for params, ev, _ in users:
+        points = [params] + [ind.perturb(rng, params, 0.5) for _ in range(3)]
+        ll, grad, ok = BatchedLikelihood([ev], 50)(np.stack([p.vector() for p in points]))
+        assert ok.all()
+        for n, point in enumerate(points):
+            assert ll[n] == pytest.approx(ind.grid_loglik(point, ev, 50), rel=1e-10, abs=1e-8)
+    params, ev, _ = users[0]
+    theta = params.vector()
+    grad = BatchedLikelihood([ev], 50)(theta[None])[1][0]
+    for n, name in enumerate(PERSONAL):
+        h = 1e-5 * abs(theta[n])
+        up, down = theta.copy(), theta.copy()
+        up[n] += h
+        down[n] -= h
+        slope = (ind.grid_loglik(params.with_vector(up), ev, 50)
+                 - ind.grid_loglik(params.with_vector(down), ev, 50)) / (2 * h)
+        assert grad[n] == pytest.approx(slope, rel=1e-6, abs=1e-9), name
 
 
 @settings(max_examples=25, deadline=None)
@@ -159,7 +174,7 @@ def test_any_parameters_inside_the_bounds_agree_or_are_refused(seed):
     ll, grad, ok = BatchedLikelihood([ev], 40)(np.array(thetas))
     assert np.all(np.isfinite(grad))
     for n, theta in enumerate(thetas):
-        ref = _log_space_loglik(MODERATE.with_vector(np.array(theta)), ev, 40)
+        ref = ind.grid_loglik(MODERATE.with_vector(np.array(theta)), ev, 40)
         if not np.isfinite(ref):      # impossible evidence: the engine must not certify it
             assert not ok[n]
         elif ok[n]:
@@ -176,7 +191,7 @@ def test_a_window_cut_that_later_evidence_favours():
     params = MODERATE.with_vector(np.array([
         0.0647, 0.0003, -0.2878, -0.1112, -0.2743, -61398.9434, -160.5201, 0.0, 5862.4863,
         0.0063]))
-    truth = _log_space_loglik(params, ev, 40)
+    truth = ind.grid_loglik(params, ev, 40)
     assert not BatchedLikelihood([ev], 40, tails=(1e-30,))(params.vector()[None])[2][0]
     ll, _, ok = BatchedLikelihood([ev], 40)(params.vector()[None])
     assert ok[0] and ll[0] == pytest.approx(truth, rel=1e-10)
