@@ -314,7 +314,9 @@ def test_memory_estimate_bounds_what_map_generation_takes(name, seed):
     (["--seconds", "nan"], ["argument --seconds", "'nan'"]),
     (["--seed", "-1"], ["argument --seed", ">= 0", "-1"]),
     (["--resolution", "160x"], ["argument --resolution", "WxH"]),
-    (["--resolution", "8x6"], ["argument --resolution", "16 to 4096"]),
+    (["--resolution", "8x6"], ["argument --resolution", "at least 8 pixels", "'8x6'"]),
+    (["--resolution", "100000x100000"], ["--resolution 100000x100000 needs about 5.46 TiB",
+                                         "images of one frame"]),
     (["--image", "nope.png", "--polylines", "nope.json"], ["argument --image", "nope.png"]),
     (["--map", "moon"], ["argument --map", "moon"]),
 ])

@@ -28,8 +28,8 @@ WINDOW_RANGE = (0.5, 20.0)
 def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=output_folder, default="out/demo",
                    help="output folder (created if missing)")
-    p.add_argument("--users", type=integer(1, 1000), default=3, help="synthetic users to sample")
-    p.add_argument("--restarts", type=integer(1, 1000), default=6,
+    p.add_argument("--users", type=integer(1), default=3, help="synthetic users to sample")
+    p.add_argument("--restarts", type=integer(1), default=6,
                    help="random restarts per fit")
     p.add_argument("--seed", type=integer(0), default=0,
                    help="seed of the cohort and the restarts")

@@ -89,12 +89,17 @@ def input_file(text: str) -> Path:
     return path
 
 
+#: The tracker's smallest frame, pixels a side.
+MIN_SIDE = 8
+
+
 def resolution(text: str) -> tuple[int, int]:
-    """``WxH`` camera pixels, each side in [16, 4096]."""
+    """``WxH`` camera pixels, each side at least :data:`MIN_SIDE`."""
     m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
     if not m:
         raise argparse.ArgumentTypeError(f"expected WxH such as 160x120, got {text!r}")
     w, h = int(m.group(1)), int(m.group(2))
-    if not (16 <= w <= 4096 and 16 <= h <= 4096):
-        raise argparse.ArgumentTypeError(f"each side must be from 16 to 4096 pixels, got {text!r}")
+    if min(w, h) < MIN_SIDE:
+        raise argparse.ArgumentTypeError(f"each side must be at least {MIN_SIDE} pixels (the "
+                                         f"tracker's smallest frame), got {text!r}")
     return w, h
