@@ -56,7 +56,9 @@ class DownwardCamera:
     Parameters
     ----------
     altitude : float
-        Height above ground in metres.
+        Height above ground in metres. The default 30 m with the default 60 deg gives a
+        34.6 m x 26.0 m footprint, the smallest tried on which the tracker's default settings
+        still follow every terrain (see :mod:`hardware.sim`, "Defaults").
     fov : float
         Horizontal field of view in degrees, in ``(0, 180)``.
     resolution : tuple of int
@@ -65,7 +67,7 @@ class DownwardCamera:
         BGR colour of ground outside the map.
     """
 
-    altitude: float = 40.0
+    altitude: float = 30.0
     fov: float = 60.0
     resolution: tuple[int, int] = (160, 120)
     border_value: tuple[int, int, int] = (0, 0, 0)

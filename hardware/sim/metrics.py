@@ -11,6 +11,12 @@ The aerial coverage study (thesis §3.3.3) scores each session by
 and the campus patrol (§3.4.3) replaces the distance, which needs localisation, by the mean
 angular difference between headings and ground-truth headings (:func:`heading_error`).
 
+A mean distance mixes a few large excursions with steady small offsets, so the metrics also
+report the **tracking accuracy**: the fraction of frames on which the vehicle is within
+:data:`TRACKING_TOLERANCE_M` (3 m) of the nearest ground-truth boundary
+(:func:`tracking_accuracy`); see "Defaults" in :mod:`hardware.sim` for what it measured on
+good and wrong tracker settings.
+
 Coverage is measured on the route polyline: a route point counts as covered once it lies
 inside the camera footprint of at least one frame, and the score is the covered fraction of
 route samples spaced at most ``spacing`` metres apart, so it is a fraction of course *length*.
@@ -104,6 +110,37 @@ def mean_distance_to_ground_truth(path: np.ndarray, boundaries: Sequence[np.ndar
     if len(pts) == 0:
         raise ValueError("path must hold at least one point")
     return float(np.mean(distance_to_boundaries(pts, boundaries)))
+
+
+#: distance to the ground truth (metres) within which a frame counts as on track
+TRACKING_TOLERANCE_M = 3.0
+
+
+def tracking_accuracy(path: np.ndarray, boundaries: Sequence[np.ndarray],
+                      tolerance: float = TRACKING_TOLERANCE_M) -> float:
+    """Fraction of path samples within ``tolerance`` metres of the nearest ground-truth boundary.
+
+    Parameters
+    ----------
+    path : ndarray, shape (n, 2)
+        Vehicle positions, one per frame.
+    boundaries : sequence of ndarray
+        Ground-truth polylines.
+    tolerance : float
+        Largest distance (metres) that still counts as on track; a sample exactly at the
+        tolerance counts.
+
+    Returns
+    -------
+    float
+        In ``[0, 1]``.
+    """
+    if not (math.isfinite(tolerance) and tolerance >= 0):
+        raise ValueError(f"tolerance must be a non-negative number of metres, got {tolerance}")
+    pts = _points(path, "path")
+    if len(pts) == 0:
+        raise ValueError("path must hold at least one point")
+    return float(np.mean(distance_to_boundaries(pts, boundaries) <= tolerance))
 
 
 def boundary_heading(points: np.ndarray, boundaries: Sequence[np.ndarray]) -> np.ndarray:
@@ -230,6 +267,9 @@ class TaskMetrics:
         Covered fraction of the course (or segment) length, ``[0, 1]``.
     mean_distance : float
         Mean distance of the path to the nearest ground-truth boundary, metres.
+    tracking_accuracy : float
+        Fraction of frames within :data:`TRACKING_TOLERANCE_M` of the nearest ground-truth
+        boundary.
     heading_error : float
         Mean absolute heading error to the nearest boundary's direction, radians.
     failure_ratio : float
@@ -244,6 +284,7 @@ class TaskMetrics:
 
     coverage: float
     mean_distance: float
+    tracking_accuracy: float
     heading_error: float
     failure_ratio: float
     intervention_ratio: float
@@ -284,6 +325,7 @@ def task_metrics(map_: Map, path: np.ndarray, headings: np.ndarray,
     return TaskMetrics(
         coverage=coverage(route, footprints),
         mean_distance=mean_distance_to_ground_truth(path, boundaries),
+        tracking_accuracy=tracking_accuracy(path, boundaries),
         heading_error=float(np.mean(heading_error(path, headings, boundaries))),
         failure_ratio=failure_ratio(agent_ok),
         intervention_ratio=intervention_ratio(intervening),
@@ -327,8 +369,10 @@ class OffCourseMonitor:
     map_ : Map
         Course with its ground truth.
     threshold : float
-        Off-course distance in metres (default: a boundary further than this is out of a
-        typical downward camera's view).
+        Off-course distance in metres. The default, 6 m, is more than the tracker's default
+        settings strayed (at most 7.0 m, and beyond 6 m for at most 1.7 s, less than the
+        grace period) but less than a tracker that follows a wrong edge stays away (a crop
+        border 8 m beside the highway); see :mod:`hardware.sim`, "Defaults".
     grace : float
         Seconds off course before a reset.
     checkpoint_spacing : float
@@ -339,7 +383,7 @@ class OffCourseMonitor:
         as going the wrong way.
     """
 
-    def __init__(self, map_: Map, threshold: float = 15.0, grace: float = 5.0,
+    def __init__(self, map_: Map, threshold: float = 6.0, grace: float = 5.0,
                  checkpoint_spacing: float = 50.0, wrong_way: float = 2 * math.pi / 3):
         self.wrong_way = float(wrong_way)
         for name, v in (("threshold", threshold), ("grace", grace),

@@ -53,6 +53,7 @@ from . import maps as maps_mod
 from .camera import DownwardCamera, FrontalCamera
 from .maps import Map, Segment
 from .metrics import (
+    TRACKING_TOLERANCE_M,
     OffCourseMonitor,
     TaskMetrics,
     _inside_convex,
@@ -237,7 +238,8 @@ class _Display:
     The status line's "seen by camera" is the coverage score so far (§3.3.3): the share of the
     course length that has been inside the camera's view at least once. The first frame
     already sees the course up to half a footprint ahead of the start, so the score starts
-    above zero (on a short course by a lot: 17 m of a 53 m route is 33 %).
+    above zero, on a short course by a lot: the default camera sees 13 m ahead, a quarter of
+    the 53 m route of a 10 s session.
     """
 
     def __init__(self, map_: Map, camera: DownwardCamera | FrontalCamera, scale: int = 3,
@@ -333,7 +335,7 @@ def run_session(map_: Map, seconds: float, *, camera: DownwardCamera | FrontalCa
     seconds : float
         Session length (simulated seconds); one frame per ``vehicle.dt``.
     camera : DownwardCamera or FrontalCamera, optional
-        Default ``DownwardCamera()`` (40 m, 60 deg, 160x120).
+        Default ``DownwardCamera()`` (30 m, 60 deg, 160x120).
     vehicle : VehicleParams, optional
         Default ``VehicleParams()`` (5 m/s, 0.8 rad/s, 10 Hz, 1 s time-out).
     tracker_params : TrackerParams or callable, optional
@@ -556,8 +558,10 @@ def _map_figure(result: SimulationResult, title: str | None = None):
     ax.set_ylabel("y (m)")
     mt = result.metrics
     ax.set_title(title or (f"{m.name} (seed {m.seed}): coverage {mt.coverage:.2f}, mean distance "
-                           f"{mt.mean_distance:.2f} m, failure ratio {mt.failure_ratio:.3f}, "
-                           f"resets {mt.n_resets}"), fontsize=10)
+                           f"{mt.mean_distance:.2f} m, within {TRACKING_TOLERANCE_M:g} m of the "
+                           f"ground truth {100 * mt.tracking_accuracy:.0f}% of the time, "
+                           f"failure ratio {mt.failure_ratio:.3f}, resets {mt.n_resets}"),
+                 fontsize=10)
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=8,
               frameon=False)
     return fig
@@ -590,7 +594,7 @@ def simulate(map_name: str, seconds: float, out_dir: str | Path, seed: int = 0, 
     resolution : (int, int)
         Camera resolution ``(width, height)``.
     camera : str
-        ``"downward"`` (aerial, 40 m altitude) or ``"frontal"`` (ground robot,
+        ``"downward"`` (aerial, 30 m altitude) or ``"frontal"`` (ground robot,
         :func:`default_frontal_camera`).
     vehicle : VehicleParams, optional
         Default: 5 m/s aerial vehicle, or 1.5 m/s with a 0.6 rad/s turn limit for the frontal

@@ -71,6 +71,40 @@ def test_coverage_of_half_a_straight_route():
     assert metrics.coverage(route, np.zeros((1, 4, 2)) + 500) == 0.0
 
 
+def test_tracking_accuracy_closed_form():
+    # a straight boundary on y = 0: the fraction of points with |y| <= 3
+    line = np.array([[0.0, 0.0], [100.0, 0.0]])
+    y = np.array([0.0, -1.0, 2.9, 3.0, -3.1, 7.0, 12.0, 0.5])
+    pts = np.stack([np.linspace(10, 90, len(y)), y], axis=1)
+    assert metrics.TRACKING_TOLERANCE_M == 3.0
+    assert metrics.tracking_accuracy(pts, [line]) == 5 / 8
+    assert metrics.tracking_accuracy(pts, [line], tolerance=0.0) == 1 / 8
+    assert metrics.tracking_accuracy(pts, [line], tolerance=20.0) == 1.0
+    # the nearest of two boundaries counts: with a second one at y = 10, y = 7 and 12 are on track
+    assert metrics.tracking_accuracy(pts, [line, line + [0.0, 10.0]]) == 7 / 8
+    with pytest.raises(ValueError, match="tolerance"):
+        metrics.tracking_accuracy(pts, [line], tolerance=-1.0)
+    with pytest.raises(ValueError, match="path"):
+        metrics.tracking_accuracy(np.zeros((0, 2)), [line])
+
+
+def test_tracking_accuracy_matches_dense_sampling_oracle():
+    rng = np.random.default_rng(5)
+    t = np.linspace(0, 3 * np.pi, 150)
+    curve = np.stack([t * 12, 6 * np.sin(t)], axis=1)
+    pts = rng.uniform([0, -12], [110, 12], size=(400, 2))
+    seg = np.diff(curve, axis=0)
+    dense = np.concatenate([curve[i] + np.linspace(0, 1, int(np.hypot(*seg[i]) / 1e-3) + 2,
+                                                   endpoint=False)[:, None] * seg[i]
+                            for i in range(len(seg))] + [curve[-1:]])
+    ref, _ = cKDTree(dense).query(pts)
+    for tol in (1.0, 3.0, 5.0):
+        clear = np.abs(ref - tol) > 2e-3             # leave out points the oracle cannot settle
+        got = metrics.tracking_accuracy(pts[clear], [curve], tolerance=tol)
+        assert got == np.mean(ref[clear] <= tol)
+        assert 0.05 < got < 0.95
+
+
 def test_heading_error_on_a_circle():
     # boundary: a counter-clockwise circle; path on it with heading off by a fixed angle
     th = np.linspace(0, 2 * np.pi, 721)

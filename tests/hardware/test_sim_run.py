@@ -15,7 +15,7 @@ from hardware.sim.camera import DownwardCamera
 
 SECONDS = 20.0
 SEEDS = (0, 1)
-HALF_FOOTPRINT = min(DownwardCamera().footprint_size) / 2  # about 17 m
+HALF_FOOTPRINT = min(DownwardCamera().footprint_size) / 2  # 13 m at the default 30 m altitude
 
 
 def _session(name: str, seed: int, appearance: str | None) -> run.SimulationResult:
@@ -38,6 +38,7 @@ def test_fitting_settings_follow_the_boundary(good_and_wrong):
         assert m.mean_distance < HALF_FOOTPRINT / 4, (name, m)
         assert m.failure_ratio <= 0.05, (name, m)
         assert m.coverage >= 0.85, (name, m)
+        assert m.tracking_accuracy >= 0.8, (name, m)
         assert m.n_resets == 0, (name, m)
 
 
@@ -46,6 +47,30 @@ def test_wrong_appearance_measurably_fails(good_and_wrong):
     d_good = np.mean([m.mean_distance for m in good])
     d_wrong = np.mean([m.mean_distance for m in wrong])
     assert d_wrong > 3 * d_good and d_wrong > 5.0, (name, d_good, d_wrong)
+
+
+def test_coverage_and_tracking_accuracy_separate_good_settings_from_bad(good_and_wrong):
+    # the off-course monitor resets a tracker that stays more than 6 m from every boundary,
+    # and the time lost costs coverage (20 s sessions over a route 20 m longer than flown)
+    name, good, wrong = good_and_wrong
+    for g, w in zip(good, wrong):
+        assert g.coverage >= 0.85 and w.coverage <= 0.6, (name, g, w)
+        assert g.tracking_accuracy > w.tracking_accuracy + 0.2, (name, g, w)
+        assert w.n_resets >= 1, (name, w)
+
+
+def test_highway_wrong_edge_no_longer_scores_full_coverage():
+    # hue sees only the crop borders, 8 m beside the road: under the old defaults (40 m
+    # altitude, a 46 m x 35 m footprint; reset beyond 15 m) the road stayed in view and in
+    # range, so following the wrong edge scored full coverage
+    from hardware.sim.metrics import OffCourseMonitor
+
+    m = maps.generate("highway", seed=0, length=120.0)
+    old = run.run_session(m, SECONDS, appearance="hue", camera=DownwardCamera(altitude=40.0),
+                          monitor=OffCourseMonitor(m, threshold=15.0)).metrics
+    new = run.run_session(m, SECONDS, appearance="hue").metrics
+    assert old.coverage > 0.9 and old.n_resets == 0 and old.mean_distance > 5.0
+    assert new.coverage < 0.6 and new.n_resets >= 1 and new.tracking_accuracy < 0.3
 
 
 def test_frame_log_schema_and_task_switches():
@@ -204,16 +229,18 @@ def test_display_has_a_colour_legend_under_both_panes():
         assert has(right, colour)
 
 
-def test_seen_share_at_the_start_is_half_a_footprint_of_the_route():
-    # "seen by camera 34 %" at t = 0 on a short course: the first frame already sees the route
-    # up to half a footprint ahead; on the nearly straight highway that is 17.3 m of 52.5 m
-    cam = DownwardCamera()
+@pytest.mark.parametrize("altitude, share", [(30.0, 0.25), (40.0, 0.33)])
+def test_seen_share_at_the_start_is_half_a_footprint_of_the_route(altitude, share):
+    # the "covered 34 %" at t = 0 of a 10 s session: the first frame already sees the route up
+    # to half a footprint ahead; on the nearly straight highway that is 13.0 m (17.3 m at the
+    # former 40 m altitude) of the 52.5 m route
+    cam = DownwardCamera(altitude=altitude)
     m = maps.generate("highway", seed=0, length=52.5)
     d = run._Display(m, cam)
     d.mark(cam.footprint(*m.start_pose))
     ahead = cam.footprint_size[1] / 2
     assert d.covered.mean() == pytest.approx(ahead / m.route_length, abs=0.5 / m.route_length)
-    assert d.covered.mean() == pytest.approx(0.33, abs=0.01)
+    assert d.covered.mean() == pytest.approx(share, abs=0.01)
 
 
 def test_seen_share_counts_route_samples_inside_any_footprint():
