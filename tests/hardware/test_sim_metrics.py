@@ -27,17 +27,21 @@ def test_distance_closed_forms():
         np.mean(expected))
 
 
+def _dense_distance(curve: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Oracle: the polyline sampled every millimetre, nearest sample by k-d tree."""
+    seg = np.diff(curve, axis=0)
+    dense = np.concatenate([curve[i] + np.linspace(0, 1, int(np.hypot(*seg[i]) / 1e-3) + 2,
+                                                   endpoint=False)[:, None] * seg[i]
+                            for i in range(len(seg))] + [curve[-1:]])
+    return cKDTree(dense).query(pts)[0]
+
+
 def test_distance_matches_dense_sampling_oracle():
     rng = np.random.default_rng(3)
     t = np.linspace(0, 4 * np.pi, 200)
     curve = np.stack([t * 10, 8 * np.sin(t)], axis=1)
     pts = rng.uniform([0, -20], [125, 20], size=(300, 2))
-    # oracle: the polyline sampled every millimetre, nearest sample by k-d tree
-    seg = np.diff(curve, axis=0)
-    dense = np.concatenate([curve[i] + np.linspace(0, 1, int(np.hypot(*seg[i]) / 1e-3) + 2,
-                                                   endpoint=False)[:, None] * seg[i]
-                            for i in range(len(seg))] + [curve[-1:]])
-    ref, _ = cKDTree(dense).query(pts)
+    ref = _dense_distance(curve, pts)
     got = metrics.distance_to_boundaries(pts, [curve])
     np.testing.assert_allclose(got, ref, atol=1e-3)
     assert np.all(got <= ref + 1e-12)
@@ -93,11 +97,7 @@ def test_tracking_accuracy_matches_dense_sampling_oracle():
     t = np.linspace(0, 3 * np.pi, 150)
     curve = np.stack([t * 12, 6 * np.sin(t)], axis=1)
     pts = rng.uniform([0, -12], [110, 12], size=(400, 2))
-    seg = np.diff(curve, axis=0)
-    dense = np.concatenate([curve[i] + np.linspace(0, 1, int(np.hypot(*seg[i]) / 1e-3) + 2,
-                                                   endpoint=False)[:, None] * seg[i]
-                            for i in range(len(seg))] + [curve[-1:]])
-    ref, _ = cKDTree(dense).query(pts)
+    ref = _dense_distance(curve, pts)
     for tol in (1.0, 3.0, 5.0):
         clear = np.abs(ref - tol) > 2e-3             # leave out points the oracle cannot settle
         got = metrics.tracking_accuracy(pts[clear], [curve], tolerance=tol)
