@@ -21,6 +21,7 @@ W = 3 s, B = 300 bins). Ratios are reference time over ours (> 1 = faster).
 
     python benchmarks/optimo_bench.py [--steps 1000] [--dense-steps 100] [--restarts 10]
                                       [--users 8] [--only online,inference,compile]
+                                      [--cpu-time]
 """
 
 from __future__ import annotations
@@ -44,6 +45,9 @@ from optimo.reference import dense_filter, dense_smooth
 from optimo_particle_bench import best_of  # this folder is on sys.path when run as a script
 
 SECTIONS = ("online", "inference", "compile", "particle", "batched", "fit")
+#: The clock of the online and inference sections (--cpu-time: this process's CPU time, which
+#: other processes on a busy machine disturb far less than the wall clock).
+clock = time.perf_counter
 
 
 def _steps(ev: optimo.Evidence):
@@ -61,27 +65,27 @@ def online_section(params: optimo.Params, ev: optimo.Evidence) -> None:
         est = model.online()
         times = []
         for row in _steps(ev):
-            t0 = time.perf_counter()
+            t0 = clock()
             est.update(*row)
-            times.append(time.perf_counter() - t0)
+            times.append(clock() - t0)
         rows.append((label, np.array(times)))
     for label, backend in (("batch filter of each window", optimo.HistogramBackend()),
                            ("same, widest windows", optimo.HistogramBackend().widest())):
         model = optimo.OPTIMo(params, backend, window_s=3.0)
         last, times = None, []
         for k in range(len(ev)):
-            t0 = time.perf_counter()
+            t0 = clock()
             last = model.filter(ev[k:k + 1], prior=last).last
-            times.append(time.perf_counter() - t0)
+            times.append(clock() - t0)
         rows.append((label, np.array(times)))
         if last is not None and backend.tail > 1e-300:
             per_window = times
     alpha, dense = np.full(300, 1 / 300), []
     for k in range(min(len(ev), 100)):
         d = ev[k:k + 1]
-        t0 = time.perf_counter()
+        t0 = clock()
         probs, _, _ = dense_filter(params, d.p, d.i, d.e, d.c, d.f, prior=alpha)
-        dense.append(time.perf_counter() - t0)
+        dense.append(clock() - t0)
         alpha = probs[-1]
     rows.append(("dense step (reference)", np.array(dense)))
     ref_batch, ref_dense = np.median(per_window), np.median(dense)
@@ -98,8 +102,8 @@ def inference_section(params: optimo.Params, ev: optimo.Evidence, dense_steps: i
     """Filter + smoother on 100 and on all windows against the dense reference."""
     d = ev[:dense_steps]
     arrays = (d.p, d.i, d.e, d.c, d.f)
-    t_df, (ref, _, _) = best_of(lambda: dense_filter(params, *arrays), repeats)
-    t_ds, _ = best_of(lambda: dense_smooth(params, *arrays), repeats)
+    t_df, (ref, _, _) = best_of(lambda: dense_filter(params, *arrays), repeats, clock)
+    t_ds, _ = best_of(lambda: dense_smooth(params, *arrays), repeats, clock)
     dense_f, dense_s = t_df / len(d), t_ds / len(d)
     print(f"\nfilter and filter+smoother, B = 300 (dense reference timed on {len(d)} windows: "
           f"{dense_f * 1e3:.2f} ms per window filtered, {dense_s * 1e3:.2f} filtered and "
@@ -113,8 +117,8 @@ def inference_section(params: optimo.Params, ev: optimo.Evidence, dense_steps: i
         err = np.abs(model.filter(d).probs - ref).max()
         for K in sorted({min(100, len(ev)), len(ev)}):
             part = ev[:K]
-            t_f, _ = best_of(lambda p=part, m=model: m.filter(p), repeats)
-            t_s, _ = best_of(lambda p=part, m=model: m.smooth(p), repeats)
+            t_f, _ = best_of(lambda p=part, m=model: m.filter(p), repeats, clock)
+            t_s, _ = best_of(lambda p=part, m=model: m.smooth(p), repeats, clock)
             print(f"{f'histogram filter ({name})':36s}{K:8d}{t_f * 1e3:10.1f}"
                   f"{dense_f * K / t_f:12.1f}{err:12.1e}")
             print(f"{f'histogram filter+smoother ({name})':36s}{K:8d}{t_s * 1e3:10.1f}"
@@ -227,14 +231,20 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--users", type=int, default=0,
                     help="also personalise this many users of a sampled cohort")
+    ap.add_argument("--cpu-time", action="store_true",
+                    help="time the online and inference sections by this process's CPU time")
     ap.add_argument("--only", default=",".join(SECTIONS),
                     help=f"comma-separated sections to run, of {','.join(SECTIONS)}")
     args = ap.parse_args()
+    global clock
+    if args.cpu_time:
+        clock = time.process_time
     only = set(args.only.split(","))
     if only - set(SECTIONS):
         ap.error(f"--only: unknown sections {sorted(only - set(SECTIONS))}")
     print(f"one process, {os.cpu_count()} cores visible; times are best of {args.repeats} "
-          "unless a median is shown; load average "
+          f"unless a median is shown, {'CPU' if args.cpu_time else 'wall'} time for the online "
+          "and inference sections; load average "
           + " ".join(f"{x:.1f}" for x in os.getloadavg()))
 
     params = datasets.synthetic.cohort_base()

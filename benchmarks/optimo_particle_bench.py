@@ -33,12 +33,13 @@ def sample(params: optimo.Params, steps: int, seed: int) -> optimo.Evidence:
     return user.evidence[:steps]
 
 
-def best_of(func, repeats: int) -> tuple[float, object]:
+def best_of(func, repeats: int, clock=time.perf_counter) -> tuple[float, object]:
+    """The shortest of ``repeats`` timings of ``func()`` by ``clock``, and its last result."""
     best, out = np.inf, None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         out = func()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, clock() - t0)
     return best, out
 
 

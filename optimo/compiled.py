@@ -12,7 +12,8 @@ depends on the destination only (the feedback). The numpy path in :mod:`optimo.h
 materialises m and sums it with ``numpy.bincount``; the loops here compute the same products in
 the same order without materialising them. That numpy path stays the reference: the tests
 compare the two. ``rims`` gives the values at the outermost window slots from which numpy then
-computes the window-cut bound of each step, the same way for both paths.
+computes the window-cut bound of each step, the same way for both paths; the forward step only
+weighs that bound by the belief.
 
 The functions are compiled on first use and cached on disk (``cache=True``), so a new process
 loads them instead of compiling again (``benchmarks/optimo_bench.py`` measures both). Where numba
@@ -25,6 +26,8 @@ import importlib.util
 import logging
 import time
 from types import SimpleNamespace
+
+import numpy as np
 
 log = logging.getLogger(__name__)
 
@@ -62,11 +65,16 @@ def loops() -> SimpleNamespace:
     return _LOOPS
 
 
-def _forward_step(alpha, R, K, N, Q, start, col, d_lo, w, pred):
-    """One forward step: pred[b] = sum over sources j of alpha[j] * m[j, b - start[j]]."""
+def _forward_step(alpha, R, K, N, Q, start, col, d_lo, w, bound, outward, pred):
+    """One forward step: pred[b] = sum over sources j of alpha[j] * m[j, b - start[j]].
+
+    Also returns the window-cut numerator sum_j alpha[j] * bound[j] and whether a source with
+    more than negligible mass has ``outward`` set (see optimo.histogram._Run._window_cut)."""
     bins = alpha.size
     for b in range(bins):
         pred[b] = 0.0
+    cut = 0.0
+    hit = False
     for j in range(bins):
         a = alpha[j]
         if a == 0.0:
@@ -80,6 +88,10 @@ def _forward_step(alpha, R, K, N, Q, start, col, d_lo, w, pred):
         nv = N[st:st + w]
         for s in range(w):
             pv[s] += a * (((r * kv[s]) * qv[s]) * nv[s])
+        cut += a * bound[j]
+        if outward[j] and a > 1e-300:
+            hit = True
+    return cut, hit
 
 
 def _forward_target_step(alpha, R, K, N, Q, start, col, d_lo, w, T, pred, q):
@@ -124,8 +136,12 @@ def _rims(R, K, N, Q, q, starts, col, placement, d_lo, w, out):
 
 def _backward_step(beta, alpha, R, K, N, Q, start, col, d_lo, w, out):
     """One scaled backward step (eq 5.7) into ``out``: sum over the window of m * beta, zero
-    where the filter excludes the source, rescaled to a maximum of 1."""
+    where the filter excludes the source, rescaled to a maximum of 1. (The products are taken
+    in another order than the numpy path's, so the two agree to rounding, not to the bit.)"""
     bins = beta.size
+    nb = np.empty(bins)
+    for b in range(bins):
+        nb[b] = N[b] * beta[b]
     top = 0.0
     for j in range(bins):
         if alpha[j] == 0.0:
@@ -133,11 +149,13 @@ def _backward_step(beta, alpha, R, K, N, Q, start, col, d_lo, w, out):
             continue
         st = start[j]
         d0 = st - j - d_lo
-        c0 = col[j]
-        r = R[j]
+        kv = K[d0:d0 + w]
+        qv = Q[j, col[j]:col[j] + w]
+        bv = nb[st:st + w]
         acc = 0.0
         for s in range(w):
-            acc += (((r * K[d0 + s]) * Q[j, c0 + s]) * N[st + s]) * beta[st + s]
+            acc += (kv[s] * qv[s]) * bv[s]
+        acc *= R[j]
         out[j] = acc
         if acc > top:
             top = acc

@@ -253,7 +253,11 @@ def _groups(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if rows.shape[1] == 1:       # one column: a plain unique is several times faster
         _, first, inverse = np.unique(rows[:, 0], return_index=True, return_inverse=True)
     else:
-        _, first, inverse = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+        # rows compared as raw bytes (much faster than unique over axis 0); equal values with
+        # other bit patterns (-0.0 and 0.0) only make an extra group, never merge two
+        rows = np.ascontiguousarray(rows)
+        keys = rows.view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).ravel()
+        _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
     return first, inverse.reshape(-1)
 
 
@@ -602,24 +606,27 @@ class _Run:
         if self.width < 3:
             open_any = self.open_lo[placement] | self.open_hi[placement]
             return np.zeros(open_any.shape), open_any
-        open_ = np.stack([self.open_lo[placement], self.open_hi[placement]])     # (2, n, B)
-        edge = np.stack([rims[:, 0], rims[:, 3]])
-        inner = np.stack([rims[:, 1], rims[:, 2]])
-        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            ratio = np.where(inner > 0, edge / inner, np.where(edge > 0, np.inf, 0.0))
-        decays = open_ & (ratio <= 0.5)
-        bound = np.where(decays, edge / (1.0 - np.minimum(ratio, 0.5)), 0.0).sum(axis=0)
-        return bound, (open_ & (ratio > 0.5)).any(axis=0)
+        bound, grows = [], []
+        for edge, inner, is_open in ((rims[:, 0], rims[:, 1], self.open_lo[placement]),
+                                     (rims[:, 3], rims[:, 2], self.open_hi[placement])):
+            # beyond an edge where the factor decays by at least half per slot, the cut is at
+            # most a geometric series: edge / (1 - ratio)
+            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+                ratio = np.where(inner > 0, edge / inner, np.where(edge > 0, np.inf, 0.0))
+            decays = is_open & (ratio <= 0.5)
+            bound.append(np.where(decays, edge / (1.0 - np.where(decays, ratio, 0.0)), 0.0))
+            grows.append(is_open & ~(ratio <= 0.5))
+        return bound[0] + bound[1], grows[0] | grows[1]
 
-    def _window_cut(self, k: int, alpha: np.ndarray, tot: float) -> float:
-        """Upper bound on the share of step k's mass (``tot``, lifted) its windows cut (inf:
-        none holds)."""
-        ch = self._chunk(k - k % _CHUNK)
-        s = k - ch.lo
-        outward = ch.outward[s]
-        if outward.any() and alpha[outward].max() > 1e-300:
-            return math.inf
-        return float(alpha @ ch.bound[s]) / tot
+    @staticmethod
+    def _window_cut(cut: float, hit: bool, tot: float, mass: float) -> float:
+        """Upper bound on the share of a step's mass its windows cut, from the belief-weighted
+        edge bound ``cut`` and whether a source with mass sees its factor grow outwards
+        (``hit``: then no bound holds, inf); 0 where the step underflows (redone in log space
+        on the full grid). ``tot`` and ``cut`` are lifted alike, ``mass`` is not."""
+        if not mass > _UNDERFLOW:
+            return 0.0
+        return math.inf if hit else cut / tot
 
     def _impossible(self, step: int) -> None:
         seen = {o.name: float(o.values[step]) for o in self.net.observations
@@ -650,9 +657,11 @@ class _Run:
         """
         B = self.b.bins
         w = dest = q = None
+        ch = self._chunk(k - k % _CHUNK)
+        s = k - ch.lo
+        bound, outward = ch.bound[s], ch.outward[s]
         if self.b.compiled:
-            ch = self._chunk(k - k % _CHUNK)
-            s, p = k - ch.lo, self.placement[k]
+            p = self.placement[k]
             pred = np.empty(B)
             args = (alpha, ch.R[s], ch.K[s], ch.N[s], ch.Q[ch.q[s]], self.starts[p],
                     self.col[p], self.d_lo, self.width)
@@ -660,17 +669,18 @@ class _Run:
                 T = self._target_table(target, k, target_cache)
                 q = np.empty(T.shape[0])
                 compiled.loops().forward_target_step(*args, T, pred, q)
+                cut, hit = float(alpha @ bound), bool((alpha[outward] > 1e-300).any())
             else:
-                compiled.loops().forward_step(*args, pred)
+                cut, hit = compiled.loops().forward_step(*args, bound, outward, pred)
             scale, bits = float(ch.scale[s]), 4 * _LIFT_BITS
         else:
             m, dest, scale, bits = self._table(k)
             w = alpha[:, None] * m
             pred = np.bincount(dest, weights=w.reshape(-1), minlength=B)
+            cut, hit = float(alpha @ bound), bool((alpha[outward] > 1e-300).any())
         tot = pred.sum()
         mass = math.ldexp(tot, -bits)
-        cut = self._window_cut(k, alpha, tot) if mass > _UNDERFLOW else 0.0
-        return pred, tot, mass, cut, scale, w, dest, q
+        return pred, tot, mass, self._window_cut(cut, hit, tot, mass), scale, w, dest, q
 
     def forward(self, target=None, cut_so_far: float = 0.0, risk: float = -math.inf):
         """Filtered beliefs (K+1, B) including the prior, and the log-likelihood (eq 5.6).
