@@ -142,10 +142,7 @@ def plot_beliefs(evidence, result, path: str | Path | None = None, *, split: int
     # trust panel -----------------------------------------------------------------------
     # each column is scaled by its maximum so sharp and diffuse beliefs are both visible
     shade = probs / np.maximum(probs.max(axis=1, keepdims=True), 1e-300)
-    edges_t = np.append(t0, t1[-1])
-    gaps = np.flatnonzero(t0[1:] > t1[:-1] + 1e-9)           # never with window_times
-    if gaps.size:
-        raise ValueError("windows overlap or leave gaps on the time line")
+    edges_t = np.append(t0, t1[-1])                     # window_times leaves no gaps
     mesh = top.pcolormesh(edges_t, np.linspace(0, 1, B + 1), shade.T, cmap="Greys",
                           norm=Normalize(0, 1), shading="flat", rasterized=True)
     handles = [top.plot(mid, mean, color="tab:blue", lw=1.6, label="expected trust")[0]]
@@ -299,21 +296,16 @@ def plot_parameter_recovery(true: pd.DataFrame, fitted: pd.DataFrame, path: str 
     users = list(true.index)
     values = {}
     for name, df in frames.items():
-        block = df.loc[users, list(PERSONAL)]
-        try:
-            arr = block.to_numpy(dtype=np.float64)
-        except (TypeError, ValueError):
-            arr = None
-        if arr is None or np.isinf(arr).any():
-            for col in PERSONAL:
-                for user, v in block[col].items():
-                    try:
-                        ok = not math.isinf(float(v))
-                    except (TypeError, ValueError):
-                        ok = False
-                    if not ok:
-                        raise ValueError(f"{name}[{col!r}] of user {user!r} must be a finite "
-                                         f"number or NaN, got {v!r}")
+        arr = np.empty((len(users), len(PERSONAL)))
+        for j, col in enumerate(PERSONAL):
+            given = df.loc[users, col]
+            num = pd.to_numeric(given, errors="coerce").astype(np.float64)
+            bad = (num.isna() & given.notna()) | np.isinf(num)
+            if bad.any():
+                user = bad.index[np.argmax(bad.to_numpy())]
+                raise ValueError(f"{name}[{col!r}] of user {user!r} must be a finite number or "
+                                 f"NaN, got {given[user]!r}")
+            arr[:, j] = num.to_numpy()
         values[name] = arr
 
     from matplotlib.ticker import MaxNLocator
@@ -367,7 +359,7 @@ def _to_symlog(v: float, linthresh: float) -> float:
 
 
 def _symlog(ax, linthresh: float, lo: float, hi: float) -> None:
-    """Symmetric-log x and y axes over [lo, hi] with at most five ticks, at powers of ten
+    """Symmetric-log x and y axes over [lo, hi] with about five ticks, at powers of ten
     (and 2x, 5x when the range is short)."""
     from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
 
