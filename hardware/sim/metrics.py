@@ -369,10 +369,11 @@ class OffCourseMonitor:
     map_ : Map
         Course with its ground truth.
     threshold : float
-        Off-course distance in metres. The default, 6 m, is more than the tracker's default
-        settings strayed (at most 7.0 m, and beyond 6 m for at most 1.7 s, less than the
-        grace period) but less than a tracker that follows a wrong edge stays away (a crop
-        border 8 m beside the highway); see :mod:`hardware.sim`, "Defaults".
+        Off-course distance in metres. The default, 6 m, lies between how far the tracker's
+        default settings stray and how far a tracker that follows a wrong edge stays away (the
+        highway's crop border is 8 m beyond the road's edge): in 29 of the 30 good sessions of
+        "Defaults" in :mod:`hardware.sim` the vehicle came at most 7.0 m from the ground truth
+        and stayed beyond 6 m for at most 1.7 s, well within the grace period.
     grace : float
         Seconds off course before a reset.
     checkpoint_spacing : float
