@@ -57,8 +57,9 @@ class DownwardCamera:
     ----------
     altitude : float
         Height above ground in metres. The default 30 m with the default 60 deg gives a
-        34.6 m x 26.0 m footprint, the smallest tried on which the tracker's default settings
-        still follow every terrain (see :mod:`hardware.sim`, "Defaults").
+        34.6 m x 26.0 m footprint, the smallest of those tried (20-40 m) at which the tracker's
+        default settings followed every terrain on seeds 0-3 (see :mod:`hardware.sim`,
+        "Defaults").
     fov : float
         Horizontal field of view in degrees, in ``(0, 180)``.
     resolution : tuple of int
