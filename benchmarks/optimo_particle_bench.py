@@ -58,6 +58,7 @@ def main() -> None:
     part = optimo.OPTIMo(PARAMS, backend=ParticleBackend(args.particles, seed=0,
                                                          smoother_trajectories=args.paths))
     hist = optimo.OPTIMo(PARAMS, backend=optimo.HistogramBackend(bins=B))
+    hist.filter(ev[:2])        # the first call loads the compiled loops; keep it out of the timing
     t_df, (dense_probs, _, _) = best_of(lambda: dense_filter(PARAMS, *arrays, bins=B), 1)
     t_ds, (dense_s, _) = best_of(lambda: dense_smooth(PARAMS, *arrays, bins=B), 1)
     t_pf, pf = best_of(lambda: part.filter(ev), args.repeats)

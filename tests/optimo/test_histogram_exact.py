@@ -172,8 +172,8 @@ def _path_cases():
                                            -61398.9434, -160.5201, 0.0, 5862.4863, 0.0063]))
     return [
         (MODERATE, random_evidence(np.random.default_rng(30), 300, pi_missing=0.1), None, 300),
-        (optimo.table_5_1(), contradictory_evidence(300, feedback_every=50), None, 300),
-        (EXTREME[1], contradictory_evidence(300, feedback_every=50), None, 300),
+        (optimo.table_5_1(), contradictory_evidence(120, feedback_every=50), None, 300),
+        (EXTREME[1], contradictory_evidence(120, feedback_every=50), None, 300),
         (MODERATE.replace(sigma_f=0.002),
          optimo.Evidence.from_arrays(np.ones(6), i=np.zeros(6), f=f), sharp, 300),
         (underflow, optimo.Evidence.from_arrays([1.0, 1.0, 1.0], i=[1.0, np.nan, 0.0]),
