@@ -51,6 +51,7 @@ import numpy as np
 from numpy.lib.stride_tricks import as_strided, sliding_window_view
 from scipy.special import logsumexp
 
+from . import dense_loops
 from .beliefs import Belief
 from .cpds import _LOG_SQRT_2PI, Critique, intervention_logit, mean_shift
 from .evidence import Evidence
@@ -104,6 +105,9 @@ class DenseLikelihood:
     prior : Belief, optional
         Prior over t_0 of every sequence (uniform by default); its ``p``, if set, is p_{k-1}
         of every sequence's first step (else p_1 is).
+    compiled : bool, optional
+        Run the elementwise loops compiled by numba (:mod:`optimo.dense_loops`) or with
+        numpy; both give the same numbers. By default compiled when numba can be imported.
 
     Call the object with an array (R, 12) of rows: Θ in :data:`~optimo.PERSONAL` order, then
     sigma_t and sigma_f (raw values; see :data:`NAMES`). It returns the log-likelihoods (R,),
@@ -116,7 +120,11 @@ class DenseLikelihood:
     messages, messages), plus up to 400 MB of cached tables of R B^2 doubles each.
     """
 
-    def __init__(self, seqs: Sequence[Evidence], bins: int, prior: Belief | None = None):
+    def __init__(self, seqs: Sequence[Evidence], bins: int, prior: Belief | None = None,
+                 compiled: bool | None = None):
+        if compiled and not dense_loops.usable():
+            raise ValueError("compiled=True needs numba, which cannot be imported")
+        self.compiled = dense_loops.usable() if compiled is None else bool(compiled)
         if isinstance(bins, bool) or not isinstance(bins, (int, np.integer)) or bins < 2:
             raise ValueError(f"bins must be an integer >= 2, got {bins!r}")
         seqs = list(seqs)
@@ -245,6 +253,7 @@ class _Pass:
         self.tables: dict[int, np.ndarray] = {}
         self.log_tables: dict[tuple[int, int], np.ndarray] = {}
         self.bad = np.zeros(self.R, dtype=bool)          # impossible evidence
+        self.loops = dense_loops.loops() if lik.compiled else None
 
     # factor tables ------------------------------------------------------------------------
 
@@ -331,16 +340,22 @@ class _Pass:
         lik, B = self.lik, self.lik.bins
         cfg, code, crit = lik.keys[key].tolist()
         gc = self.g[:, cfg] * self.c[:, crit] if crit >= 0 else self.g[:, cfg]
-        m = _toeplitz(gc, B) * self.row_factor[:, cfg, :, None]
+        p = None if code < 0 else self.interv[code % 2][code // 2]
+        if self.loops is not None:
+            m = np.empty((self.R, B, B))
+            self.loops.build_table(np.ascontiguousarray(gc), self.row_factor[:, cfg],
+                                   dense_loops.empty_slope() if p is None else p, _FLUSH, m)
+        else:
+            m = _toeplitz(gc, B) * self.row_factor[:, cfg, :, None]
+            if p is not None:
+                m *= p
+            _flushed(m)
         rows, js = self.far[cfg]
         if rows.size:       # means far outside [0, 1]: mass over normaliser in log space
             log_gc = self.log_g[:, cfg] + (self.log_c[:, crit] if crit >= 0 else 0.0)
             window = (B - 1 - js)[:, None] + np.arange(B)
-            m[rows, js] = _flushed(np.exp(log_gc[rows[:, None], window]
-                                          - self.log_z[rows, cfg, js][:, None]))
-        if code >= 0:
-            m *= self.interv[code % 2][code // 2]
-        _flushed(m)
+            far = np.exp(log_gc[rows[:, None], window] - self.log_z[rows, cfg, js][:, None])
+            m[rows, js] = _flushed(far if p is None else far * p[rows, js])
         while self.tables and (len(self.tables) + 1) * m.nbytes > _TABLE_BUDGET:
             del self.tables[next(iter(self.tables))]          # oldest first
         self.tables[key] = m
@@ -402,11 +417,15 @@ class _Pass:
                         out[:, lo:hi] = np.matmul(lik.alpha0, m)[:, None, :]
                     else:
                         np.matmul(src[:, lo:hi], m, out=out[:, lo:hi])
-                if step.feedback:
-                    out *= self.f_scaled[:, step.fid]
-                tot = out.sum(axis=2)
-                out /= tot[:, :, None]
-                _flushed(out)
+                if self.loops is not None:
+                    tot = np.empty((R, n))
+                    self.loops.forward_finish(out, self.f_scaled, step.fid, _FLUSH, tot)
+                else:
+                    if step.feedback:
+                        out *= self.f_scaled[:, step.fid]
+                    tot = out.sum(axis=2)
+                    out /= tot[:, :, None]
+                    _flushed(out)
                 logged = ~(tot > _UNDERFLOW)
                 steps = np.log(tot) + self.f_scale[:, step.fid]
                 for r, i in zip(*np.nonzero(logged)):
@@ -465,20 +484,26 @@ class _Pass:
                     lost_in = np.full((R, n), -np.inf)
                 else:
                     b_in, lost_in = beta[:, step.next], lost_b[:, step.next]
-                norm = np.einsum("rib,rib->ri", alpha, b_in)
+                if self.loops is not None:
+                    norm, bf = np.empty((R, n)), np.empty((R, n, B))
+                    self.loops.backward_start(alpha, b_in, self.f_scaled, self.df_sigma,
+                                              step.fid, _FLUSH, norm, self.g_sigma_f, bf)
+                else:
+                    norm = np.einsum("rib,rib->ri", alpha, b_in)
                 lost_f = floor - np.log(self.tot[k])
                 share += np.nan_to_num(np.exp(np.logaddexp(lost_f, lost_in) - np.log(norm)),
                                        nan=np.inf).sum(axis=1)
                 good = norm > 0
                 self.bad |= ~good.all(axis=1)
                 norm = np.where(good, norm, 1.0)
-                bf = b_in
-                if step.feedback:
-                    # eq 5.4: the smoothed belief of t_{k+1} against d log O_f / d sigma_f
-                    ab = alpha * b_in
-                    ab *= self.df_sigma[:, step.fid]
-                    self.g_sigma_f += (ab.sum(axis=2) / norm).sum(axis=1)
-                    bf = _flushed(b_in * self.f_scaled[:, step.fid])
+                if self.loops is None:
+                    bf = b_in
+                    if step.feedback:
+                        # eq 5.4: the smoothed belief of t_{k+1} against d log O_f / d sigma_f
+                        ab = alpha * b_in
+                        ab *= self.df_sigma[:, step.fid]
+                        self.g_sigma_f += (ab.sum(axis=2) / norm).sum(axis=1)
+                        bf = _flushed(b_in * self.f_scaled[:, step.fid])
                 coef = 1.0 / (norm * self.tot[k])
                 for r, i in zip(*np.nonzero(self.logged[k])):
                     coef[r, i] = 0.0
@@ -486,13 +511,18 @@ class _Pass:
                 self.weights[k] = bf * coef[:, :, None]
                 if k == 0 and not lik.prior_loss:        # t_0's message is not needed
                     break
-                beta = np.ones((R, n + 1, B))            # position n: sequences that ended
+                beta = np.empty((R, n + 1, B))
+                beta[:, n] = 1.0                         # position n: sequences that ended
                 for key, lo, hi in step.groups:
                     np.matmul(bf[:, lo:hi], self.table(key).transpose(0, 2, 1),
                               out=beta[:, lo:hi])
-                top = beta[:, :n].max(axis=2)
-                beta[:, :n] /= top[:, :, None]
-                _flushed(beta)
+                if self.loops is not None:
+                    top = np.empty((R, n))
+                    self.loops.backward_finish(beta, n, _FLUSH, top)
+                else:
+                    top = beta[:, :n].max(axis=2)
+                    beta[:, :n] /= top[:, :, None]
+                    _flushed(beta)
                 lost_b = np.full((R, n + 1), -np.inf)
                 lost_b[:, :n] = floor - np.log(top)
                 redo = ~(top > _UNDERFLOW) | self.logged[k]
@@ -540,8 +570,11 @@ class _Pass:
         diag = np.zeros((n_keys, R, 2 * B - 1))      # pair posterior per bin difference
         source = np.zeros((n_keys, R, B))            # ... per source bin
         slope = np.zeros((n_keys, 2, R, B))          # d log O_i / d logit, per dest and source
-        pad = np.zeros((R, B - 1 + 2 * B * B))       # see _diagonal_sums
-        xi = pad[:, B - 1:].reshape(R, B, 2 * B)[:, :, :B]
+        if self.loops is not None:
+            plain = np.empty((R, B, B))
+        else:
+            pad = np.zeros((R, B - 1 + 2 * B * B))   # see _diagonal_sums
+            xi = pad[:, B - 1:].reshape(R, B, 2 * B)[:, :, :B]
         for key, uses in enumerate(lik.uses):
             a, w = [], []
             for k, lo, hi in uses:
@@ -552,18 +585,28 @@ class _Pass:
                     a.append(self.source(k, lo, hi))
                     w.append(self.weights[k][:, lo:hi])
             a, w = (np.concatenate(x, axis=1) if len(x) > 1 else x[0] for x in (a, w))
+            code = lik.keys[key, 1]
+            # d log O_i / d logit is S(-x) for i = 1 and -S(x) for i = 0
+            p = None if code < 0 else self.interv[code % 2][0 if code // 2 else 1]
+            sign = 1.0 if code // 2 else -1.0
+            if self.loops is not None:
+                np.matmul(a.transpose(0, 2, 1), w, out=plain)
+                out = (diag[key], source[key], slope[key, 0], slope[key, 1])
+                no_slope = dense_loops.empty_slope() if p is None else p
+                self.loops.contract(plain, self.table(key), no_slope, sign, *out)
+                if key in self.extra:
+                    self.loops.contract(self.extra[key], np.ones((R, B, B)), no_slope, sign,
+                                        *out)
+                continue
             np.matmul(a.transpose(0, 2, 1), w, out=xi)
             xi *= self.table(key)
             if key in self.extra:
                 xi += self.extra[key]
             diag[key] = _diagonal_sums(pad, B)
             source[key] = xi.sum(axis=2)
-            code = lik.keys[key, 1]
-            if code >= 0:
-                # d log O_i / d logit is S(-x) for i = 1 and -S(x) for i = 0
-                p0, p1 = self.interv[code % 2]
-                q = xi * p0 if code // 2 else xi * -p1
-                slope[key, 0], slope[key, 1] = q.sum(axis=1), q.sum(axis=2)
+            if p is not None:
+                q = xi * p
+                slope[key, 0], slope[key, 1] = sign * q.sum(axis=1), sign * q.sum(axis=2)
         cfg, code, crit = lik.keys.T
         grad = np.zeros((R, len(NAMES)))
         # eq 5.1: the log mass is a function of d, the log normaliser of the source bin j

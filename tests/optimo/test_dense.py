@@ -15,6 +15,11 @@ from optimo.dense import NAMES, DenseLikelihood, _Pass
 from optimo_cases import EXTREME, MODERATE, contradictory_evidence, random_evidence
 
 
+def _dense(seqs, bins, prior=None) -> DenseLikelihood:
+    """The engine's numpy path, the reference that the compiled loops are checked against."""
+    return DenseLikelihood(seqs, bins, prior, compiled=False)
+
+
 def _row(params: optimo.Params) -> np.ndarray:
     return np.array([getattr(params, n) for n in NAMES])
 
@@ -25,7 +30,7 @@ def _params(row: np.ndarray) -> optimo.Params:
 
 def _exact(seqs, row, bins, prior=None) -> float:
     """Sum over sequences of the histogram backend's log-likelihood (the reference)."""
-    params, backend = _params(row), optimo.HistogramBackend(bins)
+    params, backend = _params(row), optimo.HistogramBackend(bins, compiled=False)
     p_prev0 = None if prior is None else prior.p
     return sum(backend.filter(build_network(params, s, p_prev0), prior).loglik for s in seqs)
 
@@ -84,7 +89,7 @@ def test_loglik_equals_the_histogram_backend(bins):
     seqs = _mixed(rng, 12)
     rows = np.stack([_row(p.replace(sigma_t=st, sigma_f=sf)) for p in CASES
                      for st, sf in NOISES])
-    ll, grad, ok = DenseLikelihood(seqs, bins)(rows)
+    ll, grad, ok = _dense(seqs, bins)(rows)
     # One row may be refused: a drift that pins trust at 1 against feedback of noise 0.03
     # (log-likelihood -2890), where the states the feedback favours are below the 1e-150 the
     # engine keeps of a belief. Every other row is certified.
@@ -101,7 +106,7 @@ def test_loglik_equals_brute_force_enumeration():
     seqs = _mixed(rng, 4, lengths=(1, 3))
     rows = np.stack([_row(MODERATE.replace(sigma_t=0.3, sigma_f=0.2)),
                      _row(MODERATE.replace(w_tb=0.2, sigma_t=0.1, sigma_f=0.05, b_c=0.1))])
-    ll, _, ok = DenseLikelihood(seqs, 5)(rows)
+    ll, _, ok = _dense(seqs, 5)(rows)
     assert ok.all()
     for n, row in enumerate(rows):
         assert ll[n] == pytest.approx(_brute_force(seqs, row, 5), rel=1e-10)
@@ -129,7 +134,7 @@ def test_gradient_matches_central_differences_of_the_exact_loglik(case):
     row = _row(params.replace(sigma_t=sigma_t, sigma_f=sigma_f))
     seqs = _mixed(np.random.default_rng(20 + case), 6)
     bins = 40
-    _, grad, ok = DenseLikelihood(seqs, bins)(row[None])
+    _, grad, ok = _dense(seqs, bins)(row[None])
     assert ok.all()
     h = _steps(row)
     for n in range(len(NAMES)):
@@ -143,7 +148,7 @@ def test_gradient_matches_central_differences_of_the_exact_loglik(case):
 def test_gradient_matches_differences_of_brute_force_enumeration():
     seqs = _mixed(np.random.default_rng(9), 3, lengths=(2, 3))
     row = _row(MODERATE.replace(b_c=0.05, sigma_t=0.2, sigma_f=0.15))
-    _, grad, ok = DenseLikelihood(seqs, 4)(row[None])
+    _, grad, ok = _dense(seqs, 4)(row[None])
     assert ok.all()
     h = _steps(row)
     for n in range(len(NAMES)):
@@ -160,7 +165,7 @@ def test_rows_evaluated_together_equal_rows_evaluated_alone():
     starts = [em.random_params(rng) for _ in range(5)]
     rows = np.stack([_row(p.replace(sigma_t=st, sigma_f=sf))
                      for p, (st, sf) in zip(starts + CASES[:2], NOISES + NOISES)])
-    lik = DenseLikelihood(seqs, 30)
+    lik = _dense(seqs, 30)
     ll, grad, ok = lik(rows)
     assert ok.all()
     for n, row in enumerate(rows):
@@ -177,13 +182,13 @@ def test_a_prior_with_a_performance_is_the_start_of_every_sequence():
     prior = optimo.Belief(x, np.exp(-0.5 * ((x - 0.7) / 0.01) ** 2), "particles", p=0.3)
     rows = np.stack([_row(MODERATE.replace(sigma_t=0.05)), _row(CASES[2].replace(sigma_t=0.3))])
     for bins in (50, 100):
-        ll, grad, ok = DenseLikelihood(seqs, bins, prior)(rows)
+        ll, grad, ok = _dense(seqs, bins, prior)(rows)
         assert ok.all()
         for n, row in enumerate(rows):
             assert ll[n] == pytest.approx(_exact(seqs, row, bins, prior), rel=1e-10)
     # the prior's p enters the first step's shift: without it the likelihood differs
     no_p = optimo.Belief(x, prior.weights, "particles")
-    assert not DenseLikelihood(seqs, 50, no_p)(rows)[0][0] == pytest.approx(ll[0], rel=1e-6)
+    assert not _dense(seqs, 50, no_p)(rows)[0][0] == pytest.approx(ll[0], rel=1e-6)
     # and its gradient in w_td (the only weight of p_k - p_{k-1}) matches differences
     row, h = rows[0].copy(), 1e-5
     up, down = row.copy(), row.copy()
@@ -202,7 +207,7 @@ def test_extreme_weights_and_contradictory_evidence_are_exact_or_refused():
     noises = ((0.005, 0.01), (0.05, 0.1), (0.3, 0.02))
     rows = np.stack([_row(p.replace(sigma_t=st, sigma_f=sf)) for p in EXTREME
                      for st, sf in noises])
-    ll, grad, ok = DenseLikelihood(seqs, 40)(rows)
+    ll, grad, ok = _dense(seqs, 40)(rows)
     assert ok[[1, 4, 5]].all()
     for n, row in enumerate(rows):
         if ok[n]:
@@ -217,7 +222,7 @@ def test_steps_redone_in_log_space_keep_likelihood_and_gradient_exact():
     an intervention below the scaled range; those steps are redone in log space."""
     seqs = _mixed(np.random.default_rng(31), 4, lengths=(2, 5))
     row = _row(MODERATE.replace(w_ib=-300.0, sigma_t=0.05, sigma_f=0.1))
-    lik = DenseLikelihood(seqs, 30)
+    lik = _dense(seqs, 30)
     ll, grad, ok = lik(row[None])
     assert ok.all()
     run = _Pass(lik, lik.check(row[None]))
@@ -238,7 +243,7 @@ def test_impossible_evidence_is_refused_not_nan():
     seqs = [optimo.Evidence.from_arrays([1.0, 0.5], c=[0.0, 1.0]), random_evidence(
         np.random.default_rng(0), 4)]
     rows = np.stack([_row(MODERATE.replace(o_c=0.0, b_c=0.0)), _row(MODERATE)])
-    ll, grad, ok = DenseLikelihood(seqs, 20)(rows)
+    ll, grad, ok = _dense(seqs, 20)(rows)
     assert ok.tolist() == [False, True]
     assert ll[0] == -np.inf and not grad[0].any()
     with pytest.raises(optimo.ImpossibleEvidenceError):
@@ -248,7 +253,7 @@ def test_impossible_evidence_is_refused_not_nan():
 
 def test_bad_input_names_what_is_wrong():
     ev = random_evidence(np.random.default_rng(1), 3)
-    lik = DenseLikelihood([ev], 10)
+    lik = _dense([ev], 10)
     with pytest.raises(ValueError, match="shape"):
         lik(np.zeros((2, 10)))
     row = _row(MODERATE)
@@ -263,6 +268,23 @@ def test_bad_input_names_what_is_wrong():
     with pytest.raises(ValueError, match="seqs\\[0\\] is a list"):
         DenseLikelihood([[1, 2]], 10)
     with pytest.raises(ValueError, match="bins"):
-        DenseLikelihood([ev], 1)
+        _dense([ev], 1)
     with pytest.raises(ValueError, match="at least one"):
         DenseLikelihood([], 10)
+
+
+def test_compiled_loops_equal_the_numpy_path():
+    """Mixed lengths, a prior with p, Table 5-1, log-space steps and refused rows alike."""
+    pytest.importorskip("numba")
+    rng = np.random.default_rng(40)
+    seqs = _mixed(rng, 10)
+    x = np.linspace(0.005, 0.995, 100)
+    prior = optimo.Belief(x, np.exp(-0.5 * ((x - 0.3) / 0.02) ** 2), "particles", p=0.6)
+    rows = np.stack([_row(p.replace(sigma_t=st, sigma_f=sf)) for p in CASES + [
+        MODERATE.replace(w_ib=-300.0)] for st, sf in NOISES[::2]])
+    for bins, pri in ((23, None), (64, prior)):
+        ref = _dense(seqs, bins, pri)(rows)
+        got = DenseLikelihood(seqs, bins, pri, compiled=True)(rows)
+        np.testing.assert_array_equal(got[2], ref[2])
+        np.testing.assert_allclose(got[0], ref[0], rtol=1e-12)
+        np.testing.assert_allclose(got[1], ref[1], rtol=1e-10, atol=1e-10)

@@ -1,0 +1,122 @@
+"""Time the dense many-sequence likelihood (``optimo.dense``) against the engines it can replace.
+
+One evaluation = log-likelihood and gradient of R parameter vectors (default 10). Timed in the
+same run, on one core (BLAS is limited to one thread before numpy loads):
+
+* ``DenseLikelihood`` (gradient in Θ, sigma_t and sigma_f; all R rows in one call);
+* ``optimo.batched.BatchedLikelihood`` (gradient in Θ only, at fixed noise scales);
+* ``optimo.em.loglik_gradient`` on the exact histogram backend, one vector at a time.
+
+Workloads: (a) 100 sequences of 5 steps, the shape of the public hybrid trust data (its first
+five trials per participant, read with ``datasets.read_hybrid_trust`` when the file is found,
+else sampled in that shape), at sigma_t = 0.005, 0.05 and 0.1; (b) one sequence of 100 three-
+second windows sampled from the DBN at sigma_t = 0.005; each at B = 60 and 300 bins. Times are
+the best of ``--repeats`` (the exact reference: one pass), and the ratios are reference time
+over dense time (> 1: the dense engine is faster). The last columns give the largest
+difference of the dense log-likelihoods from the exact ones and how many rows it certified.
+
+    python benchmarks/optimo_dense_bench.py [--rows 10] [--repeats 3] [--data PATH] [--quick]
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402  (the thread limits must be set before numpy is imported)
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+import datasets  # noqa: E402
+import optimo  # noqa: E402
+from optimo import em  # noqa: E402
+from optimo.batched import BatchedLikelihood  # noqa: E402
+from optimo.dense import DenseLikelihood  # noqa: E402
+
+_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "hybrid-trust-vr"
+
+
+def best_of(func, repeats: int) -> tuple[float, object]:
+    best, out = np.inf, None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = func()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def hybrid_sequences(path: Path, trials: int = 5, seed: int = 0) -> tuple[list, str]:
+    """The first ``trials`` trials of every participant: p = the robot's advice was right,
+    i = the advice was not adopted, f = the trust reported after the trial."""
+    if path.exists():
+        table = datasets.read_hybrid_trust(path).trials
+        seqs = []
+        for _, rows in table.groupby("user", sort=False):
+            rows = rows.sort_values("trial").iloc[:trials]
+            seqs.append(optimo.Evidence.from_arrays(
+                rows["robot_correct"].to_numpy(), i=1.0 - rows["advice_adopted"].to_numpy(),
+                f=rows["trust_after"].to_numpy()))
+        return seqs, f"hybrid trust data ({path})"
+    rng = np.random.default_rng(seed)
+    seqs = [optimo.Evidence.from_arrays(rng.integers(0, 2, trials).astype(float),
+                                        i=rng.integers(0, 2, trials).astype(float),
+                                        f=np.round(rng.uniform(size=trials) * 20) / 20)
+            for _ in range(100)]
+    return seqs, "sampled in the hybrid data's shape (data file not found)"
+
+
+def rows_at(points: list[optimo.Params], sigma_t: float, sigma_f: float) -> np.ndarray:
+    return np.stack([np.concatenate([p.vector(), [sigma_t, sigma_f]]) for p in points])
+
+
+def compare(label: str, seqs: list, points: list, sigma_t: float, sigma_f: float,
+            bins_list, repeats: int) -> None:
+    thetas = rows_at(points, sigma_t, sigma_f)
+    for bins in bins_list:
+        dense = DenseLikelihood(seqs, bins)
+        batched = BatchedLikelihood(seqs, bins, sigma_t, sigma_f)
+        exact = optimo.HistogramBackend(bins)
+        dense(thetas[:1])                          # first call: imports, allocations
+        t_dense, (ll, _, ok) = best_of(lambda d=dense: d(thetas), repeats)
+        t_batch, _ = best_of(lambda b=batched: b(thetas[:, :10]), repeats)
+        t0 = time.perf_counter()
+        ref = [em.loglik_gradient(seqs, p.replace(sigma_t=sigma_t, sigma_f=sigma_f), exact)[0]
+               for p in points]
+        t_exact = time.perf_counter() - t0
+        diff = np.max(np.abs(ll[ok] - np.array(ref)[ok])) if ok.any() else np.nan
+        print(f"{label:28s}{sigma_t:8.3f}{bins:6d}{t_dense * 1e3:10.1f}{t_batch * 1e3:10.1f}"
+              f"{t_exact * 1e3:11.0f}{t_batch / t_dense:9.1f}{t_exact / t_dense:9.1f}"
+              f"{diff:12.1e}{int(ok.sum()):4d}/{len(ok)}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rows", type=int, default=10, help="parameter vectors per evaluation")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--data", type=Path, default=_DATA, help="the hybrid trust data")
+    ap.add_argument("--quick", action="store_true", help="60 bins only")
+    args = ap.parse_args()
+    bins_list = (60,) if args.quick else (60, 300)
+    rng = np.random.default_rng(1)
+    points = [em.random_params(rng, window_s=3.0) for _ in range(args.rows)]
+    seqs, source = hybrid_sequences(args.data)
+    print(f"one core; R = {args.rows} parameter vectors per evaluation; times in ms, "
+          f"best of {args.repeats} (exact: one pass)")
+    print(f"(a) {len(seqs)} sequences x {len(seqs[0])} steps, {source}")
+    print("(b) 1 sequence x 100 windows sampled from datasets.synthetic.cohort_base()\n")
+    print(f"{'workload':28s}{'sigma_t':>8s}{'bins':>6s}{'dense':>10s}{'batched':>10s}"
+          f"{'exact':>11s}{'b/dense':>9s}{'e/dense':>9s}{'max |dll|':>12s}{'ok':>7s}")
+    for sigma_t in (0.005, 0.05, 0.1):
+        compare("(a) 100 x 5 steps", seqs, points, sigma_t, 0.1, bins_list, args.repeats)
+    user = datasets.sample_user(datasets.synthetic.cohort_base(), window_s=3.0, sessions=5,
+                                session_s=60.0, seed=0)
+    compare("(b) 1 x 100 windows", [user.evidence[:100]], points, 0.005, 0.1, bins_list,
+            args.repeats)
+
+
+if __name__ == "__main__":
+    main()
