@@ -4,7 +4,8 @@ Run: ``python benchmarks/tracker_bench.py [--frames N]``
 
 Frames are pre-rendered views of a procedurally drawn curvy coastline (a moving downward camera
 over one map), so every call sees a new frame object and the perception cache never helps.
-Everything runs on one core (``cv2.setNumThreads(1)``, single-threaded BLAS).
+Everything runs on one core (``cv2.setNumThreads(1)``, single-threaded BLAS) and is timed by
+the process's CPU time, best of ``--repeat`` runs for both pipelines.
 
 The reference is the straightforward pipeline one would write first: per-pixel feature
 embedding in numpy, ``cv2.kmeans`` from k-means++ seeds on every frame (no carried-over
@@ -171,11 +172,11 @@ def _fitted_lines(frames: list[np.ndarray]) -> list[tuple]:
 
 def _compare_searches(frames: list[np.ndarray]) -> None:
     lines = _fitted_lines(frames)
-    t0 = time.perf_counter()
+    t0 = _clock()
     loop = [_heading_target_loop(*ln) for ln in lines]
-    t1 = time.perf_counter()
+    t1 = _clock()
     vec = [_heading_target(*ln) for ln in lines]
-    t2 = time.perf_counter()
+    t2 = _clock()
     same = sum((a is None and b is None) or (a is not None and b is not None
                                              and abs(a - b) < 1e-9) for a, b in zip(loop, vec))
     w, h = frames[0].shape[1], frames[0].shape[0]
@@ -185,14 +186,20 @@ def _compare_searches(frames: list[np.ndarray]) -> None:
 
 
 # ------------------------------------------------------------------------------------------
+def _clock() -> float:
+    # CPU time of this process: everything runs on one thread, and other work on a shared
+    # machine then slows neither side of the ratio
+    return time.process_time()
+
+
 def _rate(fn, frames, repeat: int) -> float:
     fn(frames[0])  # warm-up
     best = 0.0
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = _clock()
         for f in frames:
             fn(f)
-        best = max(best, len(frames) / (time.perf_counter() - t0))
+        best = max(best, len(frames) / (_clock() - t0))
     return best
 
 
@@ -203,7 +210,8 @@ def main() -> None:
     args = ap.parse_args()
     cv2.setNumThreads(1)
     world = make_world(1400, seed=0)
-    print(f"tracker benchmark, one core, {args.frames} distinct frames, best of {args.repeat}")
+    print(f"tracker benchmark, one core, {args.frames} distinct frames, best of {args.repeat} "
+          f"(process CPU time), both pipelines")
     print(f"{'resolution':>10} {'appearance':>10} {'boundary':>8} {'ours fps':>9} "
           f"{'x 10 Hz':>8} {'naive fps':>9} {'speed-up':>8} {'ok %':>5}")
     for w, h in ((160, 120), (320, 240)):
@@ -218,7 +226,8 @@ def main() -> None:
                 trk.reset()
                 ours = _rate(trk.step, frames, args.repeat)
                 if boundary == "edge":
-                    naive = _rate(lambda f, a=app: naive_step(f, a, 1.0), frames, 1)
+                    naive = _rate(lambda f, a=app: naive_step(f, a, 1.0), frames,
+                                  args.repeat)
                     ref = f"{naive:9.0f} {ours / naive:7.1f}x"
                 else:
                     ref = f"{'-':>9} {'-':>8}"
@@ -232,10 +241,10 @@ def main() -> None:
         trk.evaluate(f, state=s)
         rng = np.random.default_rng(0)
         thetas = rng.normal(size=(2000, len(trk.CONTINUOUS_NAMES)))
-        t0 = time.perf_counter()
+        t0 = _clock()
         for th in thetas:
             trk.evaluate(f, state=s, continuous=th)
-        rate = len(thetas) / (time.perf_counter() - t0)
+        rate = len(thetas) / (_clock() - t0)
         print(f"{w}x{h:<6} control-only re-evaluation on a cached frame: {rate:,.0f} /s")
 
 
