@@ -67,6 +67,8 @@ _RISK = 1e-12
 _WIDE_TAIL = 1e-300
 #: Steps whose pieces are assembled together.
 _CHUNK = 256
+#: Most table entries a Stepper keeps (16 MB).
+_STEPPER_BUDGET = 2_000_000
 #: Each of a step's four pieces is multiplied by 2**_LIFT_BITS when assembled (exact: a power
 #: of 2). Products of pieces scaled to 1 fall into the subnormal range under extreme
 #: parameters, where every multiplication costs a hundred times more; lifted, the products
@@ -214,14 +216,16 @@ class Stepper:
     and inputs), so repeated configurations cost no table building. The running sum of the
     certified window cuts and the risk it carries are kept across calls as a batch filter keeps
     them across steps: :attr:`wants_widest` turns True once a batch filter over the same steps
-    would be run again with the widest windows.
+    would be run again with the widest windows. The cache assumes that every network given to
+    one stepper comes from the same CPD parameters.
     """
 
     def __init__(self, backend: HistogramBackend, alpha: np.ndarray) -> None:
         self.backend = backend
         #: The current filtered bin probabilities (B,).
         self.alpha = alpha
-        self._tables = _Tables()
+        # a live estimator meets new configurations for as long as it runs: keep fewer tables
+        self._tables = _Tables(min(backend.table_budget // 2, _STEPPER_BUDGET))
         self._cut = 0.0
         self._risk = -math.inf
 
@@ -263,17 +267,21 @@ def _groups(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 class _Tables(dict):
     """Scaled pieces of the pairwise factor, keyed by everything that determines them; each
-    value is (table, log-scale). ``entries`` counts the floats held."""
+    value is (table, log-scale). ``entries`` counts the floats held, ``budget`` bounds them."""
 
     entries = 0
+
+    def __init__(self, budget: int) -> None:
+        super().__init__()
+        self.budget = budget
 
     def put(self, key, table: np.ndarray, scale: float) -> None:
         self[key] = (table, scale)
         self.entries += table.size
 
-    def make_room(self, needed: int, budget: int, keep: set) -> None:
-        """Drop the tables not in ``keep`` if adding ``needed`` entries would pass ``budget``."""
-        if self.entries + needed <= budget:
+    def make_room(self, needed: int, keep: set) -> None:
+        """Drop the tables not in ``keep`` if adding ``needed`` entries would pass the budget."""
+        if self.entries + needed <= self.budget:
             return
         kept = {k: v for k, v in self.items() if k in keep}
         self.clear()
@@ -322,7 +330,8 @@ class _Run:
     each cached by what determines it (see the module docstring): the transition's normaliser
     and kernel, shared by steps with the same transition inputs, and each observed factor's
     piece, shared by steps with the same observed value and inputs. Each piece is scaled to a
-    maximum of 1 with its log-scale kept apart.
+    maximum of 1 with its log-scale kept apart (and lifted by 2**_LIFT_BITS when the pieces of
+    a chunk of steps are assembled).
     """
 
     def __init__(self, backend: HistogramBackend, net: Network, prior: Belief | None,
@@ -330,7 +339,7 @@ class _Run:
         self.b = backend
         self.net = net
         self.alpha0 = prior.weights if alpha0 is None else alpha0
-        self.tables = _Tables() if tables is None else tables
+        self.tables = _Tables(backend.table_budget // 2) if tables is None else tables
         B, K = backend.bins, net.steps
         tr = net.transition
         trans_in = tr.inputs()
@@ -370,7 +379,7 @@ class _Run:
         self.chunks: dict[int, _Chunk] = {}
         self.index: dict[int, tuple] = {}
 
-        keys = [r for r in trans_rows[t_first].tolist()]
+        keys = trans_rows[t_first].tolist()
         if hasattr(tr, "log_bin_kernel"):
             self.factors = [_Factor("kernel", t_group, t_first,
                                     [("t", d_key, *r) for r in keys], self._kernel_tables)]
@@ -442,7 +451,7 @@ class _Run:
         B = self.b.bins
         per = {"kernel": B + self.d_count, "diff": self.d_count, "dest": B,
                "pair": B * self.band}[fac.kind]
-        self.tables.make_room(len(missing) * per, self.b.table_budget // 2, keep)
+        self.tables.make_room(len(missing) * per, keep)
         chunk = max(1, 1_000_000 // per)
         for lo in range(0, len(missing), chunk):
             gs = missing[lo:lo + chunk]
@@ -522,16 +531,13 @@ class _Run:
         q = (ch.q[:, None, None] * B + j) * self.band + self.col[p][:, None, :] + slots
         return ((ch.R[:, None, :] * ch.K.take(d)) * ch.Q.take(q)) * ch.N.take(s * B + dest)
 
-    def _rows(self, ch: _Chunk, s: np.ndarray, j: np.ndarray, slot: np.ndarray | None = None):
+    def _rows(self, ch: _Chunk, s: np.ndarray, j: np.ndarray):
         """Rows of the scaled pairwise factor of steps ch.lo + s at source bins j: the window
-        values (r, w) and their destination bins (r, w); with ``slot``, only the values at
-        those window slots (r,)."""
-        p = self.placement[ch.lo + s]
-        start = self.starts[p, j]
-        if slot is None:
-            slot = np.arange(self.width)[None, :]
-            s, j, start, p = s[:, None], j[:, None], start[:, None], p[:, None]
-        dest = start + slot
+        values (r, w) and their destination bins (r, w)."""
+        p = self.placement[ch.lo + s][:, None]
+        s, j = s[:, None], j[:, None]
+        slot = np.arange(self.width)
+        dest = self.starts[p, j] + slot
         m = ((ch.R[s, j] * ch.K[s, dest - j - self.d_lo]) * ch.Q[ch.q[s], j, self.col[p, j] + slot]
              * ch.N[s, dest])
         return m, dest
