@@ -40,6 +40,10 @@ def __getattr__(name):
         from .average import ModelAverage
 
         return ModelAverage
+    if name == "cross_validate":
+        from .selection import cross_validate
+
+        return cross_validate
     if name == "fit_cohort":
         from .cohort import fit_cohort
 

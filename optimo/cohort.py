@@ -45,7 +45,7 @@ from .evidence import Evidence
 from .fitting import Objective, fit, resolve_population
 from .model import OPTIMo
 from .params import PERSONAL
-from .population import NAMES, Population, natural_bounds, to_natural
+from .population import NAMES, Population, from_natural, natural_bounds
 
 log = logging.getLogger(__name__)
 
@@ -98,7 +98,8 @@ class _Picture:
 
 def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: int = 1, *,
                population: Population | str = "default", window_s: float | None = None,
-               sigma_t: float | None = None, sigma_f: float | None = None, bins: int = 300,
+               sigma_t: float | str | None = None, sigma_f: float | str | None = None,
+               bins: int = 300,
                coarse_bins: int | None = 60, max_rounds: int = 6, tol: float = 0.05,
                pooled: bool = True, prior=None, progress: bool = False) -> CohortFit:
     """Learn a population from a cohort and personalise every user under it (empirical Bayes).
@@ -119,7 +120,8 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
         The hyperprior and starting point: the default population for the window, or another
         population (e.g. from an earlier study), which then counts as one pseudo-user.
     window_s, sigma_t, sigma_f :
-        As in :func:`optimo.fit` (the noise scales are shared by the cohort and kept fixed).
+        As in :func:`optimo.fit`. A fixed noise scale is shared by the cohort; one given as
+        ``"fit"`` is estimated per user, and its distribution learned, like Θ's parameters.
     bins, coarse_bins :
         Histogram bins of the fits, as in :func:`optimo.fit`.
     max_rounds : int
@@ -148,13 +150,15 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
         raise ValueError(f"jobs must be a positive integer, got {jobs!r}")
     if isinstance(max_rounds, bool) or not isinstance(max_rounds, int) or max_rounds < 1:
         raise ValueError(f"max_rounds must be a positive integer, got {max_rounds!r}")
-    hyper, window_s, sigma_t, sigma_f = resolve_population(population, window_s, sigma_t,
+    fit_noise = (sigma_t == "fit", sigma_f == "fit")
+    hyper, window_s, start_t, start_f = resolve_population(population, window_s, sigma_t,
                                                            sigma_f)
     began = time.perf_counter()
     users = list(train)
     seqs = [train[u] for u in users]
     seeds = np.random.SeedSequence(seed).spawn(len(users))
-    options = dict(window_s=window_s, sigma_t=sigma_t, sigma_f=sigma_f, bins=bins, prior=prior)
+    options = dict(window_s=window_s, sigma_t="fit" if fit_noise[0] else start_t,
+                   sigma_f="fit" if fit_noise[1] else start_f, bins=bins, prior=prior)
     pop = hyper
     history = []
     models: list[OPTIMo] = []
@@ -169,7 +173,7 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
                 kw = dict(restarts=restarts, seed=np.random.default_rng(seeds[j]),
                           coarse_bins=coarse_bins)
             else:   # one climb, at full resolution, from the predicted optimum
-                start = pop.centre().with_vector(_theta(predicted[j]))
+                start = _params(predicted[j], pop)
                 kw = dict(restarts=0, init=[start], coarse_bins=None)
             tasks.append((ev, pop, {**options, **kw}))
         out = _run(tasks, jobs, progress, f"cohort round {rounds}")
@@ -181,7 +185,8 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
         else:
             moved = math.inf
         new, predicted = _empirical_bayes(pictures, pop, hyper)
-        shift = float(np.max(np.abs(new.mean[:_SIZE] - pop.mean[:_SIZE]) / pop.sd[:_SIZE]))
+        size = pictures[0].u.size
+        shift = float(np.max(np.abs(new.mean[:size] - pop.mean[:size]) / pop.sd[:size]))
         history.append({"round": rounds, "refit_vs_predicted": moved, "mean_shift": shift,
                         "loglik": float(sum(p.loglik for p in pictures)),
                         "seconds": time.perf_counter() - round_began})
@@ -191,6 +196,9 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
         pop = new
         if converged:
             break
+    centre = from_natural(pop.mean)
+    sigma_t = float(centre[10]) if fit_noise[0] else start_t
+    sigma_f = float(centre[11]) if fit_noise[1] else start_f
     pop = Population(pop.mean, pop.sd, window_s, sigma_t, sigma_f, len(users), "cohort", {
         "mean_se": _mean_se(pictures, pop).tolist(),
         "rounds": rounds, "converged": bool(history[-1]["refit_vs_predicted"] < tol
@@ -204,12 +212,13 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
     pooled_began = time.perf_counter()
     if pooled:
         # the population centre is a good start: the pooled optimum is nearby (one climb)
-        pooled_model = fit(seqs, restarts=0, population=hyper, init=[pop.centre()],
-                           coarse_bins=None, **options)
+        pooled_model = fit(seqs, restarts=0, population=hyper, coarse_bins=None,
+                           init=[pop.centre()], **options)
     summary = {
         "users": len(users),
         "steps": {str(u): len(train[u]) for u in users},
         "window_s": window_s, "sigma_t": sigma_t, "sigma_f": sigma_f,
+        "noise_fitted": [n for n, f in zip(("sigma_t", "sigma_f"), fit_noise) if f],
         "bins": bins, "restarts": restarts, "rounds": rounds,
         "converged": pop.summary["converged"],
         "history": history,
@@ -224,10 +233,13 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
     return CohortFit(pop, user_models, pooled_model, summary)
 
 
-def _theta(u: np.ndarray) -> np.ndarray:
-    from .population import from_natural
-
-    return from_natural(u)[:_SIZE]
+def _params(u: np.ndarray, pop: Population):
+    """Parameters at natural point ``u`` (10 or 12 coordinates; else the population's noise)."""
+    theta = from_natural(u)
+    params = pop.centre().with_vector(theta[:_SIZE])
+    if u.size > _SIZE:
+        params = params.replace(sigma_t=float(theta[10]), sigma_f=float(theta[11]))
+    return params
 
 
 def _run(tasks, jobs: int, progress: bool, desc: str):
@@ -248,16 +260,16 @@ def _run(tasks, jobs: int, progress: bool, desc: str):
 def _personalise(ev: Evidence, pop: Population, options: dict) -> tuple[OPTIMo, _Picture]:
     """One user's MAP fit under ``pop`` and the quadratic picture of its log-likelihood."""
     model = fit(ev, population=pop, **options)
-    u = to_natural(model.params.vector())
+    fit_noise = (options["sigma_t"] == "fit", options["sigma_f"] == "fit")
     objective = Objective([ev], options["bins"], model.params.sigma_t, model.params.sigma_f,
-                          options.get("prior"), pop, {})
-    return model, _picture(objective, u)
+                          options.get("prior"), pop, {}, fit_noise)
+    return model, _picture(objective, objective.point(model.params))
 
 
 def _picture(objective: Objective, u: np.ndarray) -> _Picture:
     """Gradient and curvature of the log-likelihood at ``u`` (central differences, one batch)."""
     n = u.size
-    lo, hi = natural_bounds(n)
+    lo, hi = objective.bounds()
     steps = np.eye(n) * _H_STEP
     points = np.vstack([u, np.clip(u + steps, lo, hi), np.clip(u - steps, lo, hi)])
     value, grad, ll = objective(points)
@@ -292,24 +304,24 @@ def _empirical_bayes(pictures: list[_Picture], pop: Population, hyper: Populatio
     """
     from scipy import optimize
 
-    n = len(pictures)
-    mu0, sd0 = hyper.mean[:_SIZE], hyper.sd[:_SIZE]
+    n, size = len(pictures), pictures[0].u.size
+    mu0, sd0 = hyper.mean[:size], hyper.sd[:size]
     curv = np.stack([p.curv for p in pictures])                          # (n, S, S)
     u = np.stack([p.u for p in pictures])                                # (n, S)
     g = np.stack([p.grad for p in pictures])
     cu = np.einsum("nij,nj->ni", curv, u)
-    lo, hi = natural_bounds(_SIZE)
+    lo, hi = natural_bounds(size)
 
     def posterior(mu, log_tau):
         prec = np.exp(-2.0 * log_tau)
-        a = curv + prec[None, :, None] * np.eye(_SIZE)[None]
+        a = curv + prec[None, :, None] * np.eye(size)[None]
         cov = np.linalg.inv(a)
         b = cu + g + prec * mu
         m = np.einsum("nij,nj->ni", cov, b)
         return prec, a, cov, b, m
 
     def objective(x):
-        mu, log_tau = x[:_SIZE], x[_SIZE:]
+        mu, log_tau = x[:size], x[size:]
         prec, a, cov, b, m = posterior(mu, log_tau)
         logdet = np.linalg.slogdet(a)[1]
         value = np.sum(0.5 * np.einsum("ni,ni->n", b, m) - 0.5 * logdet) \
@@ -323,14 +335,14 @@ def _empirical_bayes(pictures: list[_Picture], pop: Population, hyper: Populatio
         g_tau -= log_tau - np.log(sd0)
         return -value, -np.concatenate([g_mu, g_tau])
 
-    x0 = np.concatenate([pop.mean[:_SIZE], np.log(pop.sd[:_SIZE])])
-    bounds = list(zip(lo, hi)) + [(math.log(1e-6), math.log(1e6))] * _SIZE
+    x0 = np.concatenate([pop.mean[:size], np.log(pop.sd[:size])])
+    bounds = list(zip(lo, hi)) + [(math.log(1e-6), math.log(1e6))] * size
     res = optimize.minimize(objective, x0, jac=True, method="L-BFGS-B", bounds=bounds,
                             options={"maxiter": 2000, "ftol": 1e-14, "gtol": 1e-9})
-    mu, log_tau = res.x[:_SIZE], res.x[_SIZE:]
+    mu, log_tau = res.x[:size], res.x[size:]
     means = np.clip(posterior(mu, log_tau)[4], lo, hi)
     mean, sd = pop.mean.copy(), pop.sd.copy()
-    mean[:_SIZE], sd[:_SIZE] = mu, np.exp(log_tau)
+    mean[:size], sd[:size] = mu, np.exp(log_tau)
     new = Population(mean, sd, pop.window_s, pop.sigma_t, pop.sigma_f, n, "cohort")
     return new, list(means)
 
@@ -338,7 +350,7 @@ def _empirical_bayes(pictures: list[_Picture], pop: Population, hyper: Populatio
 def _mean_se(pictures: list[_Picture], pop: Population) -> np.ndarray:
     """Standard error of the population mean per natural coordinate: each user's coordinate
     estimates it with variance tau^2 plus the inverse curvature of their likelihood there."""
-    var = pop.sd[:_SIZE] ** 2
+    var = pop.sd[:pictures[0].u.size] ** 2
     with np.errstate(divide="ignore"):
         noise = np.stack([1.0 / np.maximum(np.diag(p.curv), 0.0) for p in pictures])
     return 1.0 / np.sqrt(np.sum(1.0 / (var + noise), axis=0))
@@ -348,7 +360,7 @@ def _mahalanobis(u: np.ndarray, predicted: np.ndarray, curv: np.ndarray,
                  pop: Population) -> float:
     """Largest distance between a re-fitted and a predicted optimum, per coordinate, in units
     of the posterior standard deviation under ``pop``."""
-    cov = np.linalg.inv(curv + np.diag(1.0 / pop.sd[:_SIZE] ** 2))
+    cov = np.linalg.inv(curv + np.diag(1.0 / pop.sd[:u.size] ** 2))
     return float(np.max(np.abs(u - predicted) / np.sqrt(np.diag(cov))))
 
 

@@ -79,37 +79,82 @@ class Objective:
     bins : int
         Histogram bins of the likelihood.
     sigma_t, sigma_f : float
-        Fixed noise scales.
+        The noise scales: fixed, or the starting values of those in ``fit_noise``.
     prior : Belief, optional
         Prior over t_0 of every sequence.
     population : Population or None
         The Gaussian over the natural coordinates (None: no prior, maximum likelihood).
     prior_sd : dict
         Extra zero-mean Gaussian penalties on named parameters on their own scale.
+    fit_noise : (bool, bool)
+        Whether sigma_t and sigma_f are estimated with Θ. Points then have the 12 coordinates
+        of :data:`~optimo.population.NAMES` (a fixed scale is pinned by its bounds), else the
+        ten of Θ.
+    engine : {"auto", "banded", "dense"}
+        The likelihood engine: :class:`~optimo.batched.BatchedLikelihood` (banded, fixed noise
+        scales; fastest on long sequences) or :class:`~optimo.dense.DenseLikelihood` (full
+        grid, batched over sequences, any noise scales; fastest on many short sequences).
+        ``"auto"`` takes the dense engine when a noise scale is fitted or the evidence is many
+        short sequences (at least 8, of 20 steps or fewer on average).
     """
 
     def __init__(self, seqs: Sequence[Evidence], bins: int, sigma_t: float, sigma_f: float,
-                 prior, population: Population | None, prior_sd: dict[str, float]):
-        self.seqs, self.bins, self.prior = list(seqs), int(bins), prior
+                 prior, population: Population | None, prior_sd: dict[str, float],
+                 fit_noise: tuple[bool, bool] = (False, False), engine: str = "auto"):
+        self.seqs, self.prior = list(seqs), prior
         self.template = Params(sigma_t=sigma_t, sigma_f=sigma_f)
         self.population = population
         self.prior_sd = np.array([prior_sd.get(n, np.inf) for n in PERSONAL])
-        self.size = len(PERSONAL)
-        self._lik = BatchedLikelihood(self.seqs, bins, sigma_t, sigma_f, prior)
-        self._exact = HistogramBackend(bins=bins)
+        self.fit_noise = (bool(fit_noise[0]), bool(fit_noise[1]))
+        self.size = len(NAMES) if any(self.fit_noise) else len(PERSONAL)
+        self.free = np.array([True] * len(PERSONAL) + list(self.fit_noise))[:self.size]
+        if engine not in ("auto", "banded", "dense"):
+            raise ValueError(f"engine must be 'auto', 'banded' or 'dense', got {engine!r}")
+        if engine == "auto":
+            short = len(self.seqs) >= 8 and np.mean([len(x) for x in self.seqs]) <= 20
+            engine = "dense" if any(self.fit_noise) or short else "banded"
+        if engine == "banded" and any(self.fit_noise):
+            raise ValueError("the banded engine keeps the noise scales fixed; use 'dense'")
+        self.engine = engine
+        self._build(bins)
+
+    def _build(self, bins: int) -> None:
+        self.bins = int(bins)
+        if self.engine == "dense":
+            from .dense import DenseLikelihood
+
+            self._lik = DenseLikelihood(self.seqs, self.bins, self.prior)
+        else:
+            self._lik = BatchedLikelihood(self.seqs, self.bins, self.template.sigma_t,
+                                          self.template.sigma_f, self.prior)
+        self._exact = HistogramBackend(bins=self.bins)
 
     def with_bins(self, bins: int) -> Objective:
         """The same objective on another histogram."""
         out = object.__new__(Objective)
         out.__dict__.update(self.__dict__)
-        out.bins = int(bins)
-        out._lik = BatchedLikelihood(self.seqs, bins, self.template.sigma_t,
-                                     self.template.sigma_f, self.prior)
-        out._exact = HistogramBackend(bins=bins)
+        out._build(bins)
         return out
 
+    def point(self, params: Params) -> np.ndarray:
+        """The natural coordinates of ``params`` (its noise scales included if fitted)."""
+        theta = params.vector()
+        if self.size > len(PERSONAL):
+            theta = np.concatenate([theta, [params.sigma_t, params.sigma_f]])
+        return to_natural(theta)
+
     def params(self, u: np.ndarray) -> Params:
-        return self.template.with_vector(from_natural(u)[:len(PERSONAL)])
+        theta = from_natural(u)
+        params = self.template.with_vector(theta[:len(PERSONAL)])
+        if self.size > len(PERSONAL):
+            params = params.replace(sigma_t=float(theta[10]), sigma_f=float(theta[11]))
+        return params
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Natural bounds of the points; a fixed noise scale is pinned to its value."""
+        lo, hi = natural_bounds(self.size)
+        fixed = self.point(self.template)
+        return np.where(self.free, lo, fixed), np.where(self.free, hi, fixed)
 
     def log_prior(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Log prior density (R,) and its natural gradient (R, n) of natural points (R, n)."""
@@ -117,35 +162,61 @@ class Objective:
         if self.population is None:
             value, grad = np.zeros(len(u)), np.zeros_like(u)
         else:
-            value, grad = self.population.log_density(u)
+            value, grad = self.population.log_density(u, self.free)
         if np.isfinite(self.prior_sd).any():
-            theta = from_natural(u)
+            theta = from_natural(u)[:, :len(PERSONAL)]
+            pen = np.zeros_like(u)
+            pen[:, :len(PERSONAL)] = theta / self.prior_sd**2 * jacobian(u)[:, :len(PERSONAL)]
             value = value - 0.5 * np.sum((theta / self.prior_sd) ** 2, axis=1)
-            grad = grad - theta / self.prior_sd**2 * jacobian(u)
+            grad = grad - pen
         return value, grad
 
     def __call__(self, us: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Log posterior (R,), its natural gradient (R, n) and the log-likelihood (R,)."""
         us = np.atleast_2d(np.asarray(us, dtype=float))
         thetas = from_natural(us)
-        ll, grad, ok = self._lik(thetas)
+        if self.engine == "dense":
+            rows = thetas if self.size > len(PERSONAL) else np.hstack(
+                [thetas, np.tile([self.template.sigma_t, self.template.sigma_f],
+                                 (len(thetas), 1))])
+            ll, grad, ok = self._lik(rows)
+            grad = grad[:, :self.size]
+        else:
+            ll, grad, ok = self._lik(thetas)
         for n in np.flatnonzero(~ok).tolist():
-            try:
-                ll[n], grad[n] = loglik_gradient(self.seqs, self.template.with_vector(thetas[n]),
-                                                 self._exact, self.prior)
-            except ValueError:   # evidence impossible under these parameters
-                ll[n], grad[n] = -math.inf, 0.0
+            ll[n], grad[n] = self._exact_point(us[n])
         lp, glp = self.log_prior(us)
-        return ll + lp, grad * jacobian(us) + glp, ll
+        grad_u = np.where(self.free, grad * jacobian(us), 0.0)
+        return ll + lp, grad_u + glp, ll
+
+    def _exact_point(self, u: np.ndarray) -> tuple[float, np.ndarray]:
+        """The exact backend's log-likelihood and Θ-gradient (noise scales by differences)."""
+        params = self.params(u)
+        grad = np.zeros(self.size)
+        try:
+            ll, grad[:len(PERSONAL)] = loglik_gradient(self.seqs, params, self._exact,
+                                                       self.prior)
+        except ValueError:   # evidence impossible under these parameters
+            return -math.inf, grad
+        for j in np.flatnonzero(self.free[len(PERSONAL):]):
+            name = NAMES[len(PERSONAL) + j]
+            value = getattr(params, name)
+            h = 1e-6 * value
+            sides = []
+            for x in (value + h, value - h):
+                model = OPTIMo(params.replace(**{name: x}), self._exact)
+                sides.append(sum(model.filter(s, prior=self.prior).loglik for s in self.seqs))
+            grad[len(PERSONAL) + j] = (sides[0] - sides[1]) / (2 * h)
+        return ll, grad
 
 
 def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None = 0, *,
         population: Population | str | None = "default", window_s: float | None = None,
-        sigma_t: float | None = None, sigma_f: float | None = None, backend=None,
+        sigma_t: float | str | None = None, sigma_f: float | str | None = None, backend=None,
         init: Sequence[Params] = (), method: str = "ml", max_iter: int = 100,
         tol_theta: float = 1e-3, tol_loglik: float = 1e-6, max_ml_iter: int = 400,
         prior_sd: dict[str, float] | None = None, prior=None, bins: int = 300,
-        coarse_bins: int | None = 60, refine: int = 2) -> OPTIMo:
+        coarse_bins: int | None = 60, refine: int = 2, engine: str = "auto") -> OPTIMo:
     """Personalise OPTIMo to one user's evidence (or to a pooled group) under a population.
 
     Parameters
@@ -165,9 +236,12 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
     window_s : float, optional
         Window length W of the evidence (the population's if omitted, else 3 s); it scales the
         default population and is stored in the model.
-    sigma_t, sigma_f : float, optional
-        The fixed noise scales (§5.3.3); the population's if omitted (the thesis's 0.005 and 0.1
-        for the default population).
+    sigma_t, sigma_f : float or "fit", optional
+        The noise scales of eqs 5.1 and 5.4: a number keeps it fixed (the thesis's 0.005 and
+        0.1 for 3-s windows when omitted with the default population; the population's own
+        otherwise); ``"fit"`` estimates it with Θ, under the population's distribution of its
+        logarithm (the default's: centred on 0.005 sqrt(W / 3) and 0.1, one and a half and one
+        natural units wide).
     backend : belief backend, optional
         Backend of the returned model (``HistogramBackend(bins)`` by default). The fit itself
         always computes exact histogram likelihoods on ``bins`` bins.
@@ -194,6 +268,8 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         Every climb first runs to convergence on a ``coarse_bins`` histogram; the ``refine``
         best distinct results climb again at ``bins`` and the best of those wins.
         ``coarse_bins=None`` climbs at ``bins`` throughout.
+    engine : {"auto", "banded", "dense"}
+        The likelihood engine (see :class:`Objective`).
 
     Returns
     -------
@@ -212,27 +288,34 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         raise ValueError(f"max_iter and max_ml_iter must be >= 1, got {max_iter}, {max_ml_iter}")
     if method not in ("hard+ml", "hard", "ml"):
         raise ValueError(f"method must be 'hard+ml', 'hard' or 'ml', got {method!r}")
+    fit_noise = (sigma_t == "fit", sigma_f == "fit")
     pop, window_s, sigma_t, sigma_f = resolve_population(population, window_s, sigma_t, sigma_f)
     if method == "hard" and isinstance(population, Population):
         raise ValueError("hard EM takes no population; use method='ml' or 'hard+ml'")
+    if method != "ml" and any(fit_noise):
+        raise ValueError("noise scales are fitted by method='ml' only")
     prior_sd = dict(prior_sd or {})
     unknown = set(prior_sd) - set(PERSONAL)
     if unknown or any(not v > 0 for v in prior_sd.values()):
         raise ValueError(f"prior_sd must map parameter names {PERSONAL} to positive numbers; "
                          f"got {prior_sd}")
     for n, p in enumerate(init):
-        if not isinstance(p, Params) or (p.sigma_t, p.sigma_f) != (sigma_t, sigma_f):
-            raise ValueError(f"init[{n}] must be Params with the fit's sigma_t={sigma_t} and "
-                             f"sigma_f={sigma_f}")
+        fixed = [(getattr(p, name), value) for name, value, free in
+                 (("sigma_t", sigma_t, fit_noise[0]), ("sigma_f", sigma_f, fit_noise[1]))
+                 if not free] if isinstance(p, Params) else [(None, 0)]
+        if any(a != b for a, b in fixed):
+            raise ValueError(f"init[{n}] must be Params with the fit's fixed sigma_t={sigma_t} "
+                             f"and sigma_f={sigma_f}")
     backend = HistogramBackend(bins=bins) if backend is None else backend
     rng = np.random.default_rng(seed)
     seeding = pop if pop is not None else default_population(window_s or 3.0, sigma_t, sigma_f)
-    starts = [to_natural(p.vector()) for p in init]
-    starts += list(seeding.sample(rng, restarts))
-    began = time.perf_counter()
     staged = method != "hard" and coarse_bins is not None and coarse_bins < bins
     objective = Objective(seqs, coarse_bins if staged else bins, sigma_t, sigma_f, prior,
-                          None if method == "hard" else pop, prior_sd)
+                          None if method == "hard" else pop, prior_sd, fit_noise, engine)
+    lo, hi = objective.bounds()
+    starts = [objective.point(p) for p in init]
+    starts += [np.clip(u, lo, hi) for u in seeding.sample(rng, restarts, objective.size)]
+    began = time.perf_counter()
     if method == "ml":
         runs = [Climb(u, -math.inf, -math.inf, 0, True) for u in starts]
     else:
@@ -282,7 +365,9 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         "refined_objectives": [float(r.value) for r in runs] if staged else [],
         "iterations": best.iterations,
         "converged": best.converged,
-        "on_bounds": on_bounds(best.u),
+        "on_bounds": on_bounds(best.u, objective.free),
+        "noise_fitted": [name for name, free in zip(("sigma_t", "sigma_f"), fit_noise) if free],
+        "engine": objective.engine,
         "seconds": time.perf_counter() - began,
         "prior_sd": prior_sd,
         "bins": bins,
@@ -294,39 +379,52 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
 
 
 def resolve_population(population, window_s, sigma_t, sigma_f):
-    """The population a fit uses and the window and noise scales that go with it."""
+    """The population a fit uses and the window and noise scales that go with it.
+
+    A noise scale given as ``"fit"`` comes back as its starting value (the population's).
+    """
+    for name, value in (("sigma_t", sigma_t), ("sigma_f", sigma_f)):
+        if value is None or value == "fit":
+            continue
+        if isinstance(value, str) or not (isinstance(value, (int, float, np.floating))
+                                          and math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a positive number or 'fit', got {value!r}")
     if isinstance(population, str):
         if population != "default":
             raise ValueError(f"population must be a Population, 'default' or None, got "
                              f"{population!r}")
         window_s = 3.0 if window_s is None else window_s
-        sigma_t = 0.005 if sigma_t is None else sigma_t
-        sigma_f = 0.1 if sigma_f is None else sigma_f
-        return default_population(window_s, sigma_t, sigma_f), window_s, sigma_t, sigma_f
+        st = 0.005 * math.sqrt(window_s / 3.0) if sigma_t == "fit" else sigma_t or 0.005
+        sf = 0.1 if sigma_f == "fit" else sigma_f or 0.1
+        return default_population(window_s, st, sf), window_s, st, sf
     if population is None:
-        return (None, window_s, 0.005 if sigma_t is None else sigma_t,
-                0.1 if sigma_f is None else sigma_f)
+        per = math.sqrt((window_s or 3.0) / 3.0)
+        return (None, window_s, 0.005 * per if sigma_t in (None, "fit") else sigma_t,
+                0.1 if sigma_f in (None, "fit") else sigma_f)
     if not isinstance(population, Population):
         raise ValueError(f"population must be a Population, 'default' or None, got "
                          f"{type(population).__name__}")
     if window_s is not None and not math.isclose(window_s, population.window_s, rel_tol=1e-9):
         raise ValueError(f"the population describes {population.window_s:g}-s windows, not "
                          f"window_s={window_s:g}")
-    sigma_t = population.sigma_t if sigma_t is None else sigma_t
-    sigma_f = population.sigma_f if sigma_f is None else sigma_f
+    sigma_t = population.sigma_t if sigma_t in (None, "fit") else sigma_t
+    sigma_f = population.sigma_f if sigma_f in (None, "fit") else sigma_f
     return population, population.window_s, sigma_t, sigma_f
 
 
-def on_bounds(u: np.ndarray, margin: float = 1e-6) -> list[str]:
-    """Names of the natural coordinates within ``margin`` of their bounds."""
+def on_bounds(u: np.ndarray, free: np.ndarray | None = None,
+              margin: float = 1e-6) -> list[str]:
+    """Names of the (free) natural coordinates within ``margin`` of their bounds."""
     lo, hi = natural_bounds(len(u))
     span = hi - lo
     near = (u - lo < margin * span) | (hi - u < margin * span)
+    if free is not None:
+        near &= free
     return [NAMES[j] for j in np.flatnonzero(near)]
 
 
 def _from_hard(run, objective: Objective) -> Climb:
-    u = to_natural(run.params.vector())
+    u = objective.point(run.params)
     return Climb(u, run.loglik, run.loglik, run.iterations, run.converged, run.history)
 
 
@@ -365,7 +463,7 @@ def climb(objective: Objective, runs: Sequence[Climb], max_iter: int, abandon: b
 
     def search(n):
         def run(request):
-            out = _ascend(request, runs[n], max_iter, **tols)
+            out = _ascend(request, runs[n], max_iter, objective.bounds(), **tols)
             finished[n] = out
             return out
         return run
@@ -373,7 +471,8 @@ def climb(objective: Objective, runs: Sequence[Climb], max_iter: int, abandon: b
     return lockstep([search(n) for n in range(len(runs))], evaluate)
 
 
-def _ascend(request, run: Climb, max_iter: int, patience: int = 40, margin: float = 20.0,
+def _ascend(request, run: Climb, max_iter: int, bounds, patience: int = 40,
+            margin: float = 20.0,
             ftol: float = 1e-10, gtol: float = 1e-5, maxcor: int = 30,
             late: tuple[int, float] = (80, 5.0)) -> Climb:
     """Bounded quasi-Newton ascent of the log posterior from ``run.u`` (natural coordinates).
@@ -387,7 +486,7 @@ def _ascend(request, run: Climb, max_iter: int, patience: int = 40, margin: floa
     to within 0.05 nats of a known optimum: it is finishing a climb that another restart
     already made.
     """
-    lo, hi = natural_bounds(len(run.u))
+    lo, hi = bounds
     history = list(run.history)
     best = [run.value, run.u, run.loglik]
     start = len(history)

@@ -37,7 +37,10 @@ from evaluation data:
   w_id = -9887 at about two standard deviations;
 * a critique registers a trust change beyond o_c = 0.001 with steepness k_c = 300 (a change of
   0.01 is then nearly certain to be critiqued), spread by factors of e^2 and e^1.5;
-  misclicks have b_c = 0.02 (between 0.001 and 0.26 at two standard deviations).
+  misclicks have b_c = 0.02 (between 0.001 and 0.26 at two standard deviations);
+* when the noise scales are fitted, sigma_t is centred on 0.005 sqrt(W / 3) (the thesis's 0.005
+  for 3-s windows, growing like a random walk's spread) and sigma_f on 0.1 (§5.3.3), their
+  logarithms with standard deviations 1.5 and 1.
 
 Trust moves per unit time, so for a window of W seconds the drift weights and o_c are multiplied
 by W / 3 and w_id and k_c divided by it (a change over a longer window is larger).
@@ -308,7 +311,7 @@ def default_population(window_s: float = 3.0, sigma_t: float = 0.005,
     }
     mean = to_natural(np.array([centre[n] for n in NAMES]))
     drift_sd = min(0.01 * per, drift_hi / 2) / _REF[0]
-    sd = np.array([drift_sd, drift_sd, drift_sd, 2.0, 2.0, 2.0, 2.0, 2.0, 1.5, 2.0, 1.0, 1.0])
+    sd = np.array([drift_sd, drift_sd, drift_sd, 2.0, 2.0, 2.0, 2.0, 2.0, 1.5, 2.0, 1.5, 1.0])
     return Population(mean, sd, window_s, sigma_t, sigma_f, 0, "default")
 
 
