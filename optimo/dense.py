@@ -9,20 +9,22 @@ parameter vectors at once. :class:`DenseLikelihood` computes both on the same B-
 depends on the step's inputs only: the pair (p_k, p_{k-1}) that fixes the mean shift of eq 5.1,
 the observed intervention and external cause (eq 5.2) and the critique (eq 5.3); the feedback
 factor (eq 5.4) only weighs the destination bins. Sequences whose step k shares those inputs
-share one B x B table, so the forward step of eq 5.6 for all of them is one matrix product,
-batched over the parameter vectors (rows) as well. Many short sequences have few distinct
-inputs, so each table is built once and serves every sequence and every step that uses it.
+share one B x B table. Each step's sequences are kept sorted by table, so the forward step of
+eq 5.6 is one matrix product per table (batched over the parameter vectors, the "rows", too) and
+everything elementwise is one pass over the whole step. Many short sequences have few distinct
+inputs, so each table is built once per evaluation and serves every step that uses it.
 
 **Tables in probability space.** A table entry is T[j, b] * O_i[j, b] * O_c[b - j]: the mass of
-destination bin b under the truncated normal of eq 5.1 from the centre of source bin j, and the
+destination bin b under the truncated normal of eq 5.1 from the centre of source bin j, times the
 observation factors at the bin centres. Every factor is at most 1 and every filtered belief sums
-to 1, so nothing can overflow, and an entry that underflows is off by less than the smallest
-normal double. The untruncated mass depends on the source only through the bin difference
-d = b - j and is evaluated once per d; the normaliser of eq 5.1 once per source bin. A source
-row whose mean lies far outside [0, 1] (normaliser below e^-7) is built entry by entry in log
-space instead, so the division cannot lift an underflowed mass. Where a step's total is below
-1e-280 (contradictory evidence, extreme weights such as Table 5-1's w_id = -9887) that step of
-that sequence and row is redone in log space, as :mod:`optimo.histogram` does.
+to 1, so nothing overflows. The untruncated mass depends on the source only through the bin
+difference d = b - j and is evaluated once per d, the normaliser of eq 5.1 once per source bin; a
+source row whose mean lies far outside [0, 1] (normaliser below e^-7) is built entry by entry in
+log space, so the division cannot lift an underflowed mass. Tables, beliefs and messages are
+flushed: entries below 1e-150 are set to 0, so that no product inside BLAS falls below the normal
+range of doubles (where it costs about 75 times as much). Where a step's total is below 1e-100
+(contradictory evidence, extreme weights such as Table 5-1's w_id = -9887) that step of that
+sequence and row is redone in log space, as :mod:`optimo.histogram` does.
 
 **Gradient.** By Fisher's identity the gradient is the posterior expectation of the gradient of
 the complete-data log-likelihood. The pair posteriors of all steps that share a table are summed
@@ -32,11 +34,17 @@ truncated-normal mass (in the mean shift and in sigma_t) and the critique, along
 for the normaliser, over the whole table for the intervention logit. The feedback factor's
 derivative in sigma_f is taken against each step's smoothed belief.
 
-**Certified or refused.** An underflowed belief entry, or an underflowed term of a backward
-message, loses at most its size; its effect on the likelihood is that size times how strongly
-the later evidence favours the lost state, max(beta) / E_filter[beta]. Summed over the steps,
-this share must stay below 1e-12; a row that fails, or whose evidence is impossible, is returned
-with ``ok`` False so the caller can ask the exact backend (which then names the step).
+**Certified or refused.** Flushing moves each entry by at most 1e-146 (:data:`_ENTRY_ERROR`). What
+that can do to a row's likelihood is bounded step by step by the moved mass times how strongly
+the later evidence favours the states that hold it, max(beta) / E_filter[beta]; a row whose
+bounds add up to more than 1e-12 is refused (``ok`` False), and so is one whose evidence is
+impossible: the caller then asks the exact backend (which names the impossible step). Ordinary
+and random evidence is certified; on evidence that contradicts itself under extreme weights
+(Table 5-1 with feedback noise 0.01) the flushed beliefs moved the likelihood by 0.02 to 390
+nats, and each of those rows was refused.
+
+The loops that are not matrix products run compiled by numba where it is available
+(:mod:`optimo.dense_loops`); the numpy code here is the reference they are tested against.
 """
 
 from __future__ import annotations
@@ -53,12 +61,14 @@ from scipy.special import logsumexp
 
 from . import dense_loops
 from .beliefs import Belief
-from .cpds import _LOG_SQRT_2PI, Critique, intervention_logit, mean_shift
+from .cpds import Critique, intervention_logit, mean_shift
 from .evidence import Evidence
 from .numerics import log_normal_mass, log_sigmoid, phi_over_mass
 from .params import BOUNDS, PERSONAL, Params
 
 log = logging.getLogger(__name__)
+
+_LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
 #: Names of the columns of a parameter row: Θ in PERSONAL order, then the two noise scales.
 NAMES = PERSONAL + ("sigma_t", "sigma_f")
@@ -68,8 +78,8 @@ NAMES = PERSONAL + ("sigma_t", "sigma_f")
 _FLUSH = 1e-150
 #: The intervention logit is clipped to +-_LOGIT, so P(i) >= e^-345 (about 1.4e-150).
 _LOGIT = 345.0
-#: Bound on how far any entry of a table, belief or message is off through flushing, or
-#: through the clipped logit (by at most e^-345 times a transition mass of at most e^7).
+#: Bound on how far any entry of a table, belief or message is off through flushing (below
+#: 1e-150) or through the clipped logit (P(i) moves by at most e^-345, about 1.4e-150).
 _ENTRY_ERROR = 1e-146
 #: A step total or message scale below this is recomputed in log space.
 _UNDERFLOW = 1e-100
@@ -116,8 +126,8 @@ class DenseLikelihood:
     row has log-likelihood -inf and gradient 0, and :class:`~optimo.HistogramBackend` should
     be asked instead (it names the impossible step).
 
-    Memory: three arrays of R B doubles per step of every sequence (beliefs, weighted
-    messages, messages), plus up to 400 MB of cached tables of R B^2 doubles each.
+    Memory: two arrays of R B doubles per step of every sequence (beliefs and weighted
+    messages), plus up to 400 MB of cached tables of R B^2 doubles each.
     """
 
     def __init__(self, seqs: Sequence[Evidence], bins: int, prior: Belief | None = None,
@@ -168,33 +178,29 @@ class DenseLikelihood:
         self.critiques = np.unique(self.keys[self.keys[:, 2] >= 0, 2])
         # steps: the sequences with a step k, sorted by table, and where each one is at the
         # steps before and after
-        self.steps: list[_Step] = []
-        orders = []
+        orders, flats = [], []
         for k in range(int(lengths.max())):
             active = np.flatnonzero(lengths > k)
-            flat = starts[active] + k
-            sort = np.argsort(key[flat], kind="stable")
-            order, flat = active[sort], flat[sort]
+            sort = np.argsort(key[starts[active] + k], kind="stable")
+            orders.append(active[sort])
+            flats.append(starts[active[sort]] + k)
+
+        def positions(k: int) -> np.ndarray:
+            """Position of every sequence at step k; the step's size where it has none."""
+            out = np.full(len(seqs), orders[k].size)
+            out[orders[k]] = np.arange(orders[k].size)
+            return out
+
+        self.steps: list[_Step] = []
+        for k, (order, flat) in enumerate(zip(orders, flats)):
             bounds = np.flatnonzero(np.diff(key[flat])) + 1
             lo, hi = np.concatenate([[0], bounds]), np.concatenate([bounds, [flat.size]])
-            groups = [(int(key[flat[a]]), int(a), int(b)) for a, b in zip(lo, hi)]
-            orders.append(order)
-            self.steps.append(_Step(groups, key[flat], fid[flat],
-                                    bool((fid[flat] < self.feedback.size).any()), None, None))
-        position = np.full(len(seqs), -1)
-        for k in range(len(self.steps)):
-            step, order = self.steps[k], orders[k]
-            prev_pos = position[order].copy() if k else None
-            position[:] = -1
-            position[order] = np.arange(order.size)
-            self.steps[k] = _Step(step.groups, step.table, step.fid, step.feedback, prev_pos,
-                                  None)
-        for k in range(len(self.steps) - 1):
-            nxt = np.full(len(seqs), orders[k + 1].size)
-            nxt[orders[k + 1]] = np.arange(orders[k + 1].size)
-            step = self.steps[k]
-            self.steps[k] = _Step(step.groups, step.table, step.fid, step.feedback, step.prev,
-                                  nxt[orders[k]])
+            self.steps.append(_Step(
+                groups=[(int(key[flat[a]]), int(a), int(b)) for a, b in zip(lo, hi)],
+                table=key[flat], fid=fid[flat],
+                feedback=bool((fid[flat] < self.feedback.size).any()),
+                prev=positions(k - 1)[order] if k else None,
+                next=positions(k + 1)[order] if k + 1 < len(orders) else None))
         # per table, where it is used: (step, lo, hi)
         self.uses: list[list[tuple[int, int, int]]] = [[] for _ in range(len(self.keys))]
         for k, step in enumerate(self.steps):
