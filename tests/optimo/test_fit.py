@@ -195,3 +195,42 @@ def test_fit_rejects_bad_arguments(sampled_user):
         optimo.fit(train, method="hard", population=optimo.default_population())
     with pytest.raises(ValueError, match="population"):
         optimo.fit(train, population="cohort")
+
+
+def test_noise_scales_fitted_with_theta():
+    # trust that wanders with sigma_t = 0.04: the fitted scale lands near it, not at 0.005. One
+    # user's critiques and interventions see trust changes only relative to their own offsets
+    # and slopes, so the scale is pinned by the feedback: three users' twelve reports, pooled
+    base = datasets.synthetic.cohort_base().replace(sigma_t=0.04)
+    ev = [u.evidence for u in datasets.sample_cohort(3, seed=2, base=base, sessions=4)]
+    model = optimo.fit(ev, restarts=3, seed=0, sigma_t="fit", bins=100, coarse_bins=40)
+    assert model.summary["noise_fitted"] == ["sigma_t"] and model.summary["engine"] == "dense"
+    assert 0.02 < model.params.sigma_t < 0.08 and model.params.sigma_f == pytest.approx(0.1)
+    pop = optimo.default_population(3.0, 0.005, 0.1)
+    u = population.to_natural(np.concatenate([model.params.vector(), [model.params.sigma_t,
+                                                                       model.params.sigma_f]]))
+    free = np.array([True] * 11 + [False])
+    expected = exact_loglik(model.params, ev, 100) + float(pop.log_density(u, free)[0])
+    assert model.summary["objective"] == pytest.approx(expected, rel=1e-9)
+
+
+def test_objective_gradient_in_the_noise_coordinates():
+    from optimo.fitting import Objective
+
+    ev = datasets.sample_user(MODERATE, sessions=2, seed=6).evidence
+    pop = optimo.default_population()
+    obj = Objective([ev], 80, 0.01, 0.08, None, pop, {}, fit_noise=(True, True))
+    u = obj.point(MODERATE.replace(sigma_t=0.01, sigma_f=0.08))
+    value, grad, _ = obj(u[None])
+    for j in (0, 4, 8, 10, 11):
+        h = 1e-5
+        up, down = u.copy(), u.copy()
+        up[j] += h
+        down[j] -= h
+        numeric = (obj(up[None])[0][0] - obj(down[None])[0][0]) / (2 * h)
+        assert grad[0, j] == pytest.approx(numeric, rel=1e-4, abs=1e-6), j
+    # and the value is the exact backend's likelihood plus the population's log density
+    params = obj.params(u)
+    assert params.sigma_t == pytest.approx(0.01) and params.sigma_f == pytest.approx(0.08)
+    assert value[0] == pytest.approx(exact_loglik(params, ev, 80)
+                                     + float(pop.log_density(u)[0]), rel=1e-9)
