@@ -11,6 +11,7 @@ from scipy import stats
 import optimo
 from optimo.particle import SCHEMES, ParticleBackend, resample
 
+import independent_sampler as ind
 from optimo_cases import EXTREME, contradictory_evidence
 
 PARAMS = optimo.Params(w_tb=-0.004, w_tp=0.01, w_td=0.005, w_ib=3.0, w_it=-6.0, w_id=-60.0,
@@ -145,6 +146,73 @@ def test_online_estimator_equals_batch_filter():
     first = model.filter(ev[:7])
     second = model.filter(ev[7:], prior=first.last)
     np.testing.assert_allclose(second.mean, batch.mean[7:], rtol=0, atol=1e-12)
+
+
+# the two kernels of the algorithm --------------------------------------------------------------
+
+#: False-alarm rate of each statistical check below for a correct backend and a random seed.
+ALPHA = 1e-3
+
+
+@pytest.mark.parametrize("start, p", [(0.995, 1.0), (0.004, 0.0), (0.5, 1.0)])
+def test_particles_move_by_exact_truncated_draws(start, p):
+    """One step without observations from a cloud at one point: the particles must be draws of
+    eq 5.1's normal truncated to [0, 1] (a transition clipped to [0, 1] instead would pile
+    particles on the bound itself)."""
+    params = PARAMS.replace(sigma_t=0.02)
+    n = 4000
+    ev = optimo.Evidence.from_arrays([p], i=[np.nan])
+    prior = optimo.Belief(np.full(n, start), np.full(n, 1.0 / n), "particles")
+    moved = ParticleBackend(n, seed=3).filter(optimo.OPTIMo(params).network(ev), prior)
+    x = moved.particles[0]
+    mu = float(ind.transition_mean(params, start, p, p))
+    s = params.sigma_t
+    law = stats.truncnorm(-mu / s, (1 - mu) / s, loc=mu, scale=s)
+    assert stats.kstest(x, law.cdf).pvalue > ALPHA
+    assert np.mean((x == 0.0) | (x == 1.0)) == 0.0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_backward_kernel_is_the_exact_ffbsm_kernel(seed):
+    """With one step, the smoothed weights of the prior particles x_0^j average M backward
+    kernels b(i, j) ~ w_0^j P(x_1^i | x_0^j) O_i O_c(x_1^i, x_0^j), one for each trajectory's
+    end point x_1^i drawn from the filter weights w_1. Their expectation is sum_i w_1^i b(i, j)
+    (forward filtering, backward smoothing on the same particles). The kernel is written out
+    here from eqs 5.1-5.3; the smoothed mean of t_0 must agree within the Monte Carlo error of
+    M draws of i (z-bound at ALPHA). No intervention and a "trust gained" critique both
+    favour a rise of trust, so a kernel without those factors is off by about 20 of those
+    standard errors."""
+    params = PARAMS.replace(sigma_t=0.02, w_id=-150.0, k_c=350.0)
+    n, m = 150, 3000
+    rng = np.random.default_rng(seed)
+    x0 = rng.uniform(0.45, 0.55, n)
+    w0 = rng.random(n)
+    w0 /= w0.sum()
+    prior = optimo.Belief(x0, w0, "particles")
+    ev = optimo.Evidence.from_arrays([0.6], i=[0.0], e=[0.0], c=[1.0], f=[0.55])
+    backend = ParticleBackend(n, seed=seed, smoother_trajectories=m)
+    net = optimo.OPTIMo(params).network(ev)
+    filt, smooth = backend.filter(net, prior), backend.smooth(net, prior)
+    x1, w1 = filt.particles[0], filt.weights[0]
+    np.testing.assert_array_equal(smooth.initial.points, x0)
+    dt = x1[:, None] - x0[None, :]
+    log_b = (np.log(w0)[None, :]
+             + ind.log_transition_density(params, x1[:, None], x0[None, :], 0.6, 0.6)
+             + ind.log_intervention(params, 0.0, x1[:, None], dt, 0.0)
+             + ind.log_critique(params, 1.0, dt))
+    b = np.exp(log_b - log_b.max(axis=1, keepdims=True))
+    b /= b.sum(axis=1, keepdims=True)
+    g = b @ x0                       # smoothed mean of t_0 given the trajectory ends at x_1^i
+    exact = w1 @ g
+    se = np.sqrt(w1 @ (g - exact) ** 2 / m)
+    z = (smooth.initial.mean - exact) / se
+    assert abs(z) < stats.norm.isf(ALPHA / 2), f"t_0 mean {smooth.initial.mean} vs {exact}"
+    # the pairwise factors matter here: without them the kernel's answer is far away
+    log_plain = (log_b - ind.log_intervention(params, 0.0, x1[:, None], dt, 0.0)
+                 - ind.log_critique(params, 1.0, dt))
+    plain = np.exp(log_plain - log_plain.max(axis=1, keepdims=True))
+    plain /= plain.sum(axis=1, keepdims=True)
+    assert abs(w1 @ (plain @ x0) - exact) > 10 * se
 
 
 # priors ---------------------------------------------------------------------------------------
