@@ -238,10 +238,10 @@ def sample_evidence(params: optimo.Params, sessions: int = 10, windows_per_sessi
 
     trust = np.empty(n + 1)
     trust[0] = rng.random() if t0 is None else float(t0)
-    s = params.sigma_t
+    step = rng.random(n)
     for k in range(n):
         mu = float(transition_mean(params, trust[k], p[k], p[max(k - 1, 0)]))
-        trust[k + 1] = truncnorm.rvs(-mu / s, (1.0 - mu) / s, loc=mu, scale=s, random_state=rng)
+        trust[k + 1] = truncated_normal_draw(mu, params.sigma_t, step[k])
     t, dt = trust[1:], np.diff(trust)
 
     i = (rng.random(n) < intervention_prob(params, t, dt, e)).astype(float)
@@ -257,6 +257,23 @@ def sample_evidence(params: optimo.Params, sessions: int = 10, windows_per_sessi
     ev = optimo.Evidence(p=p, i=i, e=e, c=c, f=f, session=np.repeat(np.arange(sessions), per),
                          start=np.tile(np.arange(per) * WINDOW_S, sessions))
     return ev, trust
+
+
+def truncated_normal_draw(mu: float, sigma: float, u: float) -> float:
+    """The u-quantile (0 < u < 1) of N(mu, sigma) truncated to [0, 1], so a uniform u gives a
+    draw of eq 5.1's transition (about 100 times faster than ``truncnorm.rvs`` per call).
+
+    The standardised interval [a, b] is mirrored, if need be, so that its centre is at or below
+    0; then both ends are lower tails, whose logarithms ``log_ndtr`` keeps accurate, and the
+    quantile is inverted by ``ndtri_exp``. The final clamp to [0, 1] only absorbs rounding.
+    """
+    a, b = -mu / sigma, (1.0 - mu) / sigma
+    sign = 1.0
+    if a + b > 0.0:                      # the mirror image's (1 - u)-quantile
+        a, b, sign, u = -b, -a, -1.0, 1.0 - u
+    log_a, log_b = special.log_ndtr(a), special.log_ndtr(b)
+    z = special.ndtri_exp(log_b + math.log(u + (1.0 - u) * math.exp(log_a - log_b)))
+    return min(max(mu + sign * sigma * float(z), 0.0), 1.0)
 
 
 def _count(name: str, value) -> int:

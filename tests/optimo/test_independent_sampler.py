@@ -129,6 +129,16 @@ def test_transition_masses_sum_to_one(t_prev, p, p_prev):
     np.testing.assert_allclose(mass, np.diff(cdf), rtol=1e-9, atol=1e-15)
 
 
+@pytest.mark.parametrize("mu, sigma", [(0.5, 0.005), (1.003, 0.005), (-0.004, 0.005),
+                                       (5.0, 0.005), (-3.0, 0.005), (0.5, 1.0), (0.999, 0.02)])
+def test_truncated_draws_follow_scipy_truncnorm(mu, sigma):
+    u = np.random.default_rng(0).random(5000)
+    x = np.array([ind.truncated_normal_draw(mu, sigma, v) for v in u])
+    law = stats.truncnorm(-mu / sigma, (1 - mu) / sigma, loc=mu, scale=sigma)
+    np.testing.assert_allclose(x, np.clip(law.ppf(u), 0, 1), rtol=1e-9, atol=1e-12)
+    assert stats.kstest(x, law.cdf).pvalue > 1e-3
+
+
 @pytest.mark.parametrize("params", [ind.BASE, ind.BASE.replace(b_c=0.0, o_c=0.0),
                                     ind.BASE.replace(k_c=1e5, b_c=1 / 3),
                                     ind.BASE.replace(k_c=0.0)])
