@@ -7,6 +7,12 @@ same run, on one core (BLAS is limited to one thread before numpy loads):
 * ``optimo.batched.BatchedLikelihood`` (gradient in Θ only, at fixed noise scales);
 * ``optimo.em.loglik_gradient`` on the exact histogram backend, one vector at a time.
 
+With ``--fit``, also (c): a pooled fit of Θ, sigma_t and sigma_f to workload (a) with this
+engine alone, as personalisation would run it: 10 random restarts climbing side by side with
+L-BFGS-B (``optimo.lockstep``), 60 bins, then the two best again at 300 bins; it prints the
+wall time of each stage and the number of evaluations. (The refused rows, none so far, would go
+to the exact backend; here they count as -inf.)
+
 Workloads: (a) 100 sequences of 5 steps, the shape of the public hybrid trust data (its first
 five trials per participant, read with ``datasets.read_hybrid_trust`` when the file is found,
 else sampled in that shape), at sigma_t = 0.005, 0.05 and 0.1; (b) one sequence of 100 three-
@@ -16,6 +22,7 @@ over dense time (> 1: the dense engine is faster). The last columns give the lar
 difference of the dense log-likelihoods from the exact ones and how many rows it certified.
 
     python benchmarks/optimo_dense_bench.py [--rows 10] [--repeats 3] [--data PATH] [--quick]
+                                            [--fit]
 """
 
 from __future__ import annotations
@@ -30,12 +37,14 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from scipy import optimize  # noqa: E402
 
 import datasets  # noqa: E402
 import optimo  # noqa: E402
 from optimo import em  # noqa: E402
 from optimo.batched import BatchedLikelihood  # noqa: E402
 from optimo.dense import DenseLikelihood  # noqa: E402
+from optimo.lockstep import lockstep  # noqa: E402
 
 _DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "hybrid-trust-vr"
 
@@ -93,12 +102,80 @@ def compare(label: str, seqs: list, points: list, sigma_t: float, sigma_f: float
               f"{diff:12.1e}{int(ok.sum()):4d}/{len(ok)}")
 
 
+#: Search coordinates of the fit: each weight over a typical scale, k_c and the noise scales
+#: on a log scale.
+_SCALES = np.array([1e-3, 1e-3, 1e-3, 1.0, 1.0, 10.0, 1.0, 1e-3, 0.0, 1e-3, 0.0, 0.0])
+_LOGGED = _SCALES == 0
+_LO = np.array([optimo.BOUNDS[n][0] for n in optimo.PERSONAL] + [1e-3, 1e-2])
+_HI = np.array([optimo.BOUNDS[n][1] for n in optimo.PERSONAL] + [0.5, 0.5])
+_LO[8] = 1e-2                                     # k_c on a log scale
+
+
+def _to_free(theta):
+    scale = np.where(_LOGGED, 1.0, _SCALES)
+    return np.where(_LOGGED, np.log(np.maximum(theta, 1e-300)), theta / scale)
+
+
+def _from_free(z):
+    return np.clip(np.where(_LOGGED, np.exp(np.where(_LOGGED, z, 0.0)), z * _SCALES), _LO, _HI)
+
+
+def climb(seqs, starts: list[np.ndarray], bins: int, max_iter: int) -> tuple[list, int, int]:
+    """L-BFGS-B ascents of the pooled log-likelihood from every start, evaluated together."""
+    lik = DenseLikelihood(seqs, bins)
+    calls = [0, 0]
+
+    def evaluate(live, points):
+        ll, grad, ok = lik(np.stack(points))
+        calls[0] += 1
+        calls[1] += int((~ok).sum())
+        return list(zip(ll, grad))
+
+    def search(start):
+        def run(request):
+            def objective(z):
+                theta = _from_free(z)
+                ll, g = request(theta)
+                if not np.isfinite(ll):
+                    return 1e300, np.zeros_like(z)
+                return -ll, -g * np.where(_LOGGED, theta, _SCALES)
+            z0 = _to_free(start)
+            res = optimize.minimize(objective, z0, jac=True, method="L-BFGS-B",
+                                    bounds=list(zip(_to_free(_LO), _to_free(_HI))),
+                                    options={"maxiter": max_iter, "ftol": 1e-10, "gtol": 1e-5})
+            return -res.fun, _from_free(res.x)
+        return run
+
+    return lockstep([search(s) for s in starts], evaluate), calls[0], calls[1]
+
+
+def fit_section(seqs) -> None:
+    rng = np.random.default_rng(0)
+    starts = [np.concatenate([em.random_params(rng).vector(), [0.05, 0.1]]) for _ in range(10)]
+    print("\n(c) pooled fit of the 12 coordinates to (a): 10 restarts at 60 bins, the best 2 "
+          "at 300 (one core)")
+    t0 = time.perf_counter()
+    coarse, n_coarse, refused = climb(seqs, starts, 60, 400)
+    t1 = time.perf_counter()
+    best = sorted(coarse, key=lambda r: -r[0])[:2]
+    fine, n_fine, refused_fine = climb(seqs, [theta for _, theta in best], 300, 400)
+    t2 = time.perf_counter()
+    top_ll, top = max(fine, key=lambda r: r[0])
+    print(f"coarse: {t1 - t0:6.1f} s, {n_coarse} evaluations of up to 10 rows, {refused} "
+          f"rows refused; log-likelihoods {sorted(round(r[0], 1) for r in coarse)}")
+    print(f"refine: {t2 - t1:6.1f} s, {n_fine} evaluations of up to 2 rows, {refused_fine} "
+          f"rows refused; best log-likelihood {top_ll:.2f} at sigma_t = {top[10]:.4f}, "
+          f"sigma_f = {top[11]:.4f}")
+    print(f"total:  {t2 - t0:6.1f} s")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=int, default=10, help="parameter vectors per evaluation")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--data", type=Path, default=_DATA, help="the hybrid trust data")
     ap.add_argument("--quick", action="store_true", help="60 bins only")
+    ap.add_argument("--fit", action="store_true", help="also time a pooled fit (c)")
     args = ap.parse_args()
     bins_list = (60,) if args.quick else (60, 300)
     rng = np.random.default_rng(1)
@@ -116,6 +193,8 @@ def main() -> None:
                                 session_s=60.0, seed=0)
     compare("(b) 1 x 100 windows", [user.evidence[:100]], points, 0.005, 0.1, bins_list,
             args.repeats)
+    if args.fit:
+        fit_section(seqs)
 
 
 if __name__ == "__main__":

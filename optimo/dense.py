@@ -549,6 +549,7 @@ class _Pass:
         top = float(lb.max())
         if not np.isfinite(top):
             self.bad[r] = True
+            beta[r, i] = 1.0                  # the row is refused; keep it finite
             return
         beta[r, i] = _flushed(np.exp(lb - top))
 
@@ -570,7 +571,12 @@ class _Pass:
 
     def gradient(self) -> np.ndarray:
         """Fisher's identity: each table's pair posteriors, summed over the steps that use it,
-        contracted with the derivatives of its log factors."""
+        contracted with the derivatives of its log factors. (A refused row may carry
+        non-finite values; every operation here keeps the rows apart.)"""
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            return self._gradient()
+
+    def _gradient(self) -> np.ndarray:
         lik, R, B = self.lik, self.R, self.lik.bins
         n_keys = len(lik.keys)
         diag = np.zeros((n_keys, R, 2 * B - 1))      # pair posterior per bin difference

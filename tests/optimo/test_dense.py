@@ -2,6 +2,7 @@
 enumeration and central finite differences, in all twelve coordinates (Θ, sigma_t, sigma_f)."""
 
 import itertools
+import warnings
 
 import numpy as np
 import pytest
@@ -207,7 +208,11 @@ def test_extreme_weights_and_contradictory_evidence_are_exact_or_refused():
     noises = ((0.005, 0.01), (0.05, 0.1), (0.3, 0.02))
     rows = np.stack([_row(p.replace(sigma_t=st, sigma_f=sf)) for p in EXTREME
                      for st, sf in noises])
-    ll, grad, ok = _dense(seqs, 40)(rows)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")            # refused rows raise no numpy warnings
+        ll, grad, ok = _dense(seqs, 40)(rows)
+        compiled = DenseLikelihood(seqs, 40)(rows)
+    np.testing.assert_array_equal(compiled[2], ok)
     assert ok[[1, 4, 5]].all()
     for n, row in enumerate(rows):
         if ok[n]:
