@@ -3,7 +3,8 @@
 One evaluation = log-likelihood and gradient of R parameter vectors (default 10). Timed in the
 same run, on one core (BLAS is limited to one thread before numpy loads):
 
-* ``DenseLikelihood`` (gradient in Θ, sigma_t and sigma_f; all R rows in one call);
+* ``DenseLikelihood`` (gradient in Θ, sigma_t and sigma_f; all R rows in one call), with its
+  numba loops and, as ``numpy``, on its numpy reference path;
 * ``optimo.batched.BatchedLikelihood`` (gradient in Θ only, at fixed noise scales);
 * ``optimo.em.loglik_gradient`` on the exact histogram backend, one vector at a time.
 
@@ -20,6 +21,8 @@ second windows sampled from the DBN at sigma_t = 0.005; each at B = 60 and 300 b
 the best of ``--repeats`` (the exact reference: one pass), and the ratios are reference time
 over dense time (> 1: the dense engine is faster). The last columns give the largest
 difference of the dense log-likelihoods from the exact ones and how many rows it certified.
+The first call of a new process compiles the numba loops, or loads them from numba's disk
+cache; both costs are measured in fresh processes at the end.
 
     python benchmarks/optimo_dense_bench.py [--rows 10] [--repeats 3] [--data PATH] [--quick]
                                             [--fit]
@@ -33,6 +36,9 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402  (the thread limits must be set before numpy is imported)
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -89,17 +95,20 @@ def compare(label: str, seqs: list, points: list, sigma_t: float, sigma_f: float
         dense = DenseLikelihood(seqs, bins)
         batched = BatchedLikelihood(seqs, bins, sigma_t, sigma_f)
         exact = optimo.HistogramBackend(bins)
+        reference = DenseLikelihood(seqs, bins, compiled=False)
         dense(thetas[:1])                          # first call: imports, allocations
         t_dense, (ll, _, ok) = best_of(lambda d=dense: d(thetas), repeats)
+        t_numpy, _ = best_of(lambda d=reference: d(thetas), repeats)
         t_batch, _ = best_of(lambda b=batched: b(thetas[:, :10]), repeats)
         t0 = time.perf_counter()
         ref = [em.loglik_gradient(seqs, p.replace(sigma_t=sigma_t, sigma_f=sigma_f), exact)[0]
                for p in points]
         t_exact = time.perf_counter() - t0
         diff = np.max(np.abs(ll[ok] - np.array(ref)[ok])) if ok.any() else np.nan
-        print(f"{label:28s}{sigma_t:8.3f}{bins:6d}{t_dense * 1e3:10.1f}{t_batch * 1e3:10.1f}"
-              f"{t_exact * 1e3:11.0f}{t_batch / t_dense:9.1f}{t_exact / t_dense:9.1f}"
-              f"{diff:12.1e}{int(ok.sum()):4d}/{len(ok)}")
+        print(f"{label:22s}{sigma_t:7.3f}{bins:5d}{t_dense * 1e3:9.1f}{t_numpy * 1e3:9.1f}"
+              f"{t_batch * 1e3:9.1f}{t_exact * 1e3:9.0f}{t_numpy / t_dense:8.1f}"
+              f"{t_batch / t_dense:8.1f}{t_exact / t_dense:8.1f}{diff:10.1e}"
+              f"{int(ok.sum()):4d}/{len(ok)}")
 
 
 #: Search coordinates of the fit: each weight over a typical scale, k_c and the noise scales
@@ -169,6 +178,34 @@ def fit_section(seqs) -> None:
     print(f"total:  {t2 - t0:6.1f} s")
 
 
+_FIRST_CALL = """
+import time
+t0 = time.perf_counter()
+import numpy as np, optimo
+from optimo.dense import DenseLikelihood
+ev = [optimo.Evidence.from_arrays([1.0, 0.0, 1.0], i=[0.0, 1.0, 0.0], f=[0.5, 0.4, 0.6])]
+row = np.concatenate([optimo.table_5_1().vector(), [0.05, 0.1]])[None]
+lik = DenseLikelihood(ev, 60)
+t1 = time.perf_counter()
+lik(row)
+t2 = time.perf_counter()
+lik(row)
+t3 = time.perf_counter()
+print(t1 - t0, t2 - t1, t3 - t2)
+"""
+
+
+def first_call_section() -> None:
+    """The first evaluation of a new process, with numba's cache empty and then warm."""
+    print("\nfirst call in a new process (s): import, first evaluation, second evaluation")
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for label in ("empty numba cache", "warm numba cache"):
+            out = subprocess.run([sys.executable, "-c", _FIRST_CALL], env=env, check=True,
+                                 capture_output=True, text=True).stdout.split()
+            print(f"  {label:20s}" + "".join(f"{float(x):9.2f}" for x in out))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=int, default=10, help="parameter vectors per evaluation")
@@ -185,14 +222,16 @@ def main() -> None:
           f"best of {args.repeats} (exact: one pass)")
     print(f"(a) {len(seqs)} sequences x {len(seqs[0])} steps, {source}")
     print("(b) 1 sequence x 100 windows sampled from datasets.synthetic.cohort_base()\n")
-    print(f"{'workload':28s}{'sigma_t':>8s}{'bins':>6s}{'dense':>10s}{'batched':>10s}"
-          f"{'exact':>11s}{'b/dense':>9s}{'e/dense':>9s}{'max |dll|':>12s}{'ok':>7s}")
+    print(f"{'workload':22s}{'sigma_t':>7s}{'bins':>5s}{'dense':>9s}{'numpy':>9s}"
+          f"{'batched':>9s}{'exact':>9s}{'n/dense':>8s}{'b/dense':>8s}{'e/dense':>8s}"
+          f"{'max |dll|':>10s}{'ok':>7s}")
     for sigma_t in (0.005, 0.05, 0.1):
-        compare("(a) 100 x 5 steps", seqs, points, sigma_t, 0.1, bins_list, args.repeats)
+        compare("(a) 100 x 5", seqs, points, sigma_t, 0.1, bins_list, args.repeats)
     user = datasets.sample_user(datasets.synthetic.cohort_base(), window_s=3.0, sessions=5,
                                 session_s=60.0, seed=0)
-    compare("(b) 1 x 100 windows", [user.evidence[:100]], points, 0.005, 0.1, bins_list,
+    compare("(b) 1 x 100", [user.evidence[:100]], points, 0.005, 0.1, bins_list,
             args.repeats)
+    first_call_section()
     if args.fit:
         fit_section(seqs)
 

@@ -124,6 +124,17 @@ def _steps(row):
     return h
 
 
+def _assert_central_differences(grad, row, loglik):
+    """Each coordinate of ``grad`` equals the central difference of ``loglik`` there."""
+    h = _steps(row)
+    for n in range(len(NAMES)):
+        up, down = row.copy(), row.copy()
+        up[n] += h[n]
+        down[n] -= h[n]
+        fd = (loglik(up) - loglik(down)) / (2 * h[n])
+        assert grad[n] == pytest.approx(fd, rel=1e-5, abs=1e-6), NAMES[n]
+
+
 @pytest.mark.parametrize("case", range(4))
 def test_gradient_matches_central_differences_of_the_exact_loglik(case):
     params, (sigma_t, sigma_f) = [
@@ -137,13 +148,7 @@ def test_gradient_matches_central_differences_of_the_exact_loglik(case):
     bins = 40
     _, grad, ok = _dense(seqs, bins)(row[None])
     assert ok.all()
-    h = _steps(row)
-    for n in range(len(NAMES)):
-        up, down = row.copy(), row.copy()
-        up[n] += h[n]
-        down[n] -= h[n]
-        fd = (_exact(seqs, up, bins) - _exact(seqs, down, bins)) / (2 * h[n])
-        assert grad[0, n] == pytest.approx(fd, rel=1e-5, abs=1e-6), NAMES[n]
+    _assert_central_differences(grad[0], row, lambda r: _exact(seqs, r, bins))
 
 
 def test_gradient_matches_differences_of_brute_force_enumeration():
@@ -151,13 +156,7 @@ def test_gradient_matches_differences_of_brute_force_enumeration():
     row = _row(MODERATE.replace(b_c=0.05, sigma_t=0.2, sigma_f=0.15))
     _, grad, ok = _dense(seqs, 4)(row[None])
     assert ok.all()
-    h = _steps(row)
-    for n in range(len(NAMES)):
-        up, down = row.copy(), row.copy()
-        up[n] += h[n]
-        down[n] -= h[n]
-        fd = (_brute_force(seqs, up, 4) - _brute_force(seqs, down, 4)) / (2 * h[n])
-        assert grad[0, n] == pytest.approx(fd, rel=1e-5, abs=1e-6), NAMES[n]
+    _assert_central_differences(grad[0], row, lambda r: _brute_force(seqs, r, 4))
 
 
 def test_rows_evaluated_together_equal_rows_evaluated_alone():
@@ -234,13 +233,7 @@ def test_steps_redone_in_log_space_keep_likelihood_and_gradient_exact():
     run.run()
     assert sum(int(f.sum()) for f in run.logged) >= 4
     assert ll[0] == pytest.approx(_exact(seqs, row, 30), rel=1e-10)
-    h = _steps(row)
-    for n in range(len(NAMES)):
-        up, down = row.copy(), row.copy()
-        up[n] += h[n]
-        down[n] -= h[n]
-        fd = (_exact(seqs, up, 30) - _exact(seqs, down, 30)) / (2 * h[n])
-        assert grad[0, n] == pytest.approx(fd, rel=1e-5, abs=1e-6), NAMES[n]
+    _assert_central_differences(grad[0], row, lambda r: _exact(seqs, r, 30))
 
 
 def test_impossible_evidence_is_refused_not_nan():
