@@ -28,7 +28,15 @@ factor grows towards an open edge where the belief has mass, is computed on the 
 
 Extreme parameters and contradictory evidence are handled by keeping each piece scaled to a
 maximum of 1 with its log-scale stored apart, and by redoing a step in log space whenever the
-scaled recursion would underflow.
+scaled recursion would underflow. Under such parameters products of pieces scaled to 1 fall
+into the subnormal range, where arithmetic is slow (a compiled step ran 10 times slower on
+Table 5-1's weights with the widest windows), so the pieces are lifted by an exact power of 2
+when a chunk of steps is assembled; the lift cancels in every normalised quantity.
+
+Which pieces a network gets follows from its CPDs: a transition with ``log_bin_kernel`` is
+separable, otherwise it is tabulated over (source, destination) pairs from its bin masses; an
+observation with ``difference_only`` is a vector over bin differences, a non-pairwise one a
+vector over destinations, any other a table over pairs.
 
 The window bound is certified against its own step only. Mass a window cut can matter later:
 evidence far more likely for the cut states than for the belief (seen with w_id = -61399,
