@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import importlib.util
 import logging
-import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -56,12 +55,15 @@ def loops() -> SimpleNamespace:
     if _LOOPS is None:
         import numba
 
-        start = time.perf_counter()
-        jit = numba.njit(cache=True)
-        _LOOPS = SimpleNamespace(forward_step=jit(_forward_step),
-                                 forward_target_step=jit(_forward_target_step),
-                                 rims=jit(_rims), backward_step=jit(_backward_step))
-        log.debug("numba loops ready in %.2f s", time.perf_counter() - start)
+        funcs = (_forward_step, _forward_target_step, _rims, _backward_step)
+        try:
+            jitted = [numba.njit(cache=True)(f) for f in funcs]
+        except RuntimeError as exc:     # no writable place for numba's disk cache
+            log.warning("numba cannot cache the histogram loops (%s); every process compiles "
+                        "them again", exc)
+            jitted = [numba.njit(f) for f in funcs]
+        _LOOPS = SimpleNamespace(forward_step=jitted[0], forward_target_step=jitted[1],
+                                 rims=jitted[2], backward_step=jitted[3])
     return _LOOPS
 
 
