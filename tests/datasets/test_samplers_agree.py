@@ -16,8 +16,8 @@ on what both condition on, with the same Θ:
   (Pearson chi-square);
 * feedback given t_k: probability integral transforms under eq 5.4, as for the bound.
 
-Every test rejects at level ALPHA = 1e-3; with the 16 p-values below, a correct pair of
-samplers fails this file with probability at most 1.6 % over random seeds (the seeds are
+Every test rejects at level ALPHA = 1e-3; with the 14 p-values below, a correct pair of
+samplers fails this file with probability at most 1.4 % over random seeds (the seeds are
 fixed, so the outcome is reproducible).
 """
 
