@@ -1,9 +1,11 @@
 """``trustseek demo``: OPTIMo on a built-in synthetic cohort.
 
-Samples users from the OPTIMo DBN itself (10 sessions of 60 s, W = 3 s), personalises one model per
-user on the first five sessions, predicts the last five from the last training belief, and writes
-``metrics.csv`` (fitted and true parameters side by side), ``beliefs_<user>.png`` and the fitted
-models as JSON.
+Samples users from the OPTIMo DBN itself (10 sessions of 60 s, W = 3 s), learns a population and
+personalises one model per user on the first five sessions (:func:`optimo.fit_cohort`), predicts
+the last five from the last training belief, and writes ``metrics.csv`` (held-out scores of every
+user's model, the pooled model and the true parameters), ``parameters.csv`` (fitted and true Θ
+side by side), ``recovery.png``, ``beliefs_<user>.png``, ``population.json`` and the models as
+JSON. It prints where the time went.
 """
 
 from __future__ import annotations
@@ -29,8 +31,10 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=output_folder, default="out/demo",
                    help="output folder (created if missing)")
     p.add_argument("--users", type=integer(1), default=3, help="synthetic users to sample")
-    p.add_argument("--restarts", type=integer(1), default=6,
-                   help="random restarts per fit")
+    p.add_argument("--restarts", type=integer(1), default=10,
+                   help="random restarts of each user's first fit")
+    p.add_argument("--jobs", type=integer(1), default=1,
+                   help="processes over which users are spread (same results for any value)")
     p.add_argument("--seed", type=integer(0), default=0,
                    help="seed of the cohort and the restarts")
     lo, hi = WINDOW_RANGE
@@ -44,44 +48,71 @@ def _args(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     with staged_folder(args.out) as staging:  # all files or none
         _demo(args, staging)
-    print(f"\nwrote {args.out / 'metrics.csv'}, beliefs_*.png and model_*.json to {args.out}")
+    print(f"\nwrote metrics.csv, parameters.csv, recovery.png, beliefs_*.png, population.json "
+          f"and model_*.json to {args.out}")
     return 0
 
 
 def _demo(args: argparse.Namespace, out: Path) -> None:
+    import time
+
     from tqdm import tqdm
 
     import datasets
     import optimo
 
-    from ..plots import plot_beliefs
+    from ..plots import plot_beliefs, plot_parameter_recovery
 
+    clock = {"sampling": time.perf_counter()}
     cohort = datasets.sample_cohort(args.users, seed=args.seed, window_s=args.window,
                                     session_s=SESSION_S, fps=FPS)
-    rows = []
-    for n, user in enumerate(tqdm(cohort, desc="personalising", unit="user")):
-        ev = user.evidence
-        n_sess = len(ev.session_ids)
-        train, test = ev.sessions(0, n_sess // 2), ev.sessions(n_sess // 2)
-        fitted = optimo.fit(train, restarts=args.restarts, seed=args.seed + n,
-                            window_s=args.window)
-        fitted.save(out / f"model_{user.user}.json")
-        truth = optimo.OPTIMo(user.params, window_s=args.window)
-        for label, model in (("fitted", fitted), ("true params", truth)):
-            scores = optimo.evaluate(model, train, test)
-            rows.append({"user": user.user, "model": label,
-                         "train_loglik": model.filter(train).loglik, **scores.as_dict()})
-            if model is fitted:
-                predicted_f = np.concatenate([np.full(len(train), np.nan), scores.pred_f.mle])
-        smooth = fitted.smooth(train)
-        filt = fitted.filter(test, prior=smooth.last)
-        probs = np.vstack([smooth.probs, filt.probs])
-        plot_beliefs(ev, probs, out / f"beliefs_{user.user}.png", split=len(train),
-                     true_trust=user.trust[1:], predicted_f=predicted_f,
+    split = {u.user: len(u.evidence.session_ids) // 2 for u in cohort}
+    train = {u.user: u.evidence.sessions(0, split[u.user]) for u in cohort}
+    test = {u.user: u.evidence.sessions(split[u.user]) for u in cohort}
+    clock["personalising"] = time.perf_counter()
+    fitted = optimo.fit_cohort(train, restarts=args.restarts, seed=args.seed, jobs=args.jobs,
+                               window_s=args.window, progress=True)
+    clock["evaluating"] = time.perf_counter()
+    truth = {u.user: optimo.OPTIMo(u.params, window_s=args.window) for u in cohort}
+    scores = optimo.evaluate_cohort({"cohort": fitted.models, "pooled": fitted.pooled,
+                                     "true params": truth}, train, test)
+    table = scores.to_frame()
+    table.insert(2, "train_loglik", [
+        (fitted.models[u] if m == "cohort" else fitted.pooled if m == "pooled" else truth[u])
+        .filter(train[u]).loglik for m, u in zip(table["model"], table["user"])])
+    clock["writing"] = time.perf_counter()
+    table.to_csv(out / "metrics.csv", index=False)
+    fitted.population.save(out / "population.json")
+    theta_true = pd.DataFrame({u.user: u.params.as_dict() for u in cohort}).T[
+        list(optimo.PERSONAL)]
+    theta_fit = fitted.table()[list(optimo.PERSONAL)]
+    side = pd.concat({"true": theta_true.stack(), "fitted": theta_fit.stack()}, axis=1)
+    side.index.names = ["user", "parameter"]
+    side.to_csv(out / "parameters.csv")
+    plot_parameter_recovery(theta_true, theta_fit, out / "recovery.png",
+                            title=f"Parameter recovery: {args.users} users, cohort fit")
+    for user in tqdm(cohort, desc="plotting", unit="user", leave=False):
+        model = fitted.models[user.user]
+        model.save(out / f"model_{user.user}.json")
+        ev, tr, te = user.evidence, train[user.user], test[user.user]
+        smooth = model.smooth(tr)
+        filt = model.filter(te, prior=smooth.last)
+        pred = scores.results[("cohort", user.user)].pred_f.mle
+        plot_beliefs(ev, np.vstack([smooth.probs, filt.probs]), out / f"beliefs_{user.user}.png",
+                     split=len(tr), true_trust=user.trust[1:],
+                     predicted_f=np.concatenate([np.full(len(tr), np.nan), pred]),
                      title=f"OPTIMo, user {user.user}: smoothed on training sessions, "
                            "filtered on test sessions")
-    table = pd.DataFrame(rows)
-    table.to_csv(out / "metrics.csv", index=False)
+    clock["end"] = time.perf_counter()
     cols = ["user", "model", "train_loglik", "acc_i", "acc_c", "rmse_f", "logloss_i",
             "logloss_c", "crps_f"]
     print(table[cols].to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+    print("\nmean over users:")
+    print(scores.mean()[["acc_i", "acc_c", "rmse_f", "crps_f", "logloss_i"]].to_string(
+        float_format=lambda v: f"{v:.3f}"))
+    stages = list(clock)
+    spent = ", ".join(f"{a} {clock[b] - clock[a]:.1f} s" for a, b in zip(stages, stages[1:]))
+    rounds = fitted.summary["rounds"]
+    print(f"\ntime: {spent} (cohort fit: {rounds} rounds, "
+          + ", ".join(f"{h['seconds']:.1f} s" for h in fitted.summary["history"])
+          + f"; pooled {fitted.summary['pooled_seconds']:.1f} s)")
