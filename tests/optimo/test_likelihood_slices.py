@@ -39,16 +39,20 @@ def users():
     return [ind.sample_evidence(PARAMS, rng=40 + j)[0] for j in range(5)]
 
 
+@pytest.fixture(scope="module")
+def at_truth(users):
+    return loglik(PARAMS, users)
+
+
 def loglik(params: optimo.Params, users) -> float:
     model = optimo.OPTIMo(params)
     return sum(model.filter(ev).loglik for ev in users)
 
 
 @pytest.mark.parametrize("name", PERSONAL)
-def test_likelihood_slice_peaks_at_the_truth(name, users):
+def test_likelihood_slice_peaks_at_the_truth(name, users, at_truth):
     theta = PARAMS.vector()
     j = PERSONAL.index(name)
-    at_truth = loglik(PARAMS, users)
 
     def at(value):
         point = theta.copy()
