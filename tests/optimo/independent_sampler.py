@@ -108,7 +108,7 @@ def critique_probs(params: optimo.Params, dt) -> np.ndarray:
 
 
 def log_critique(params: optimo.Params, c, dt) -> np.ndarray:
-    """log P(c_k = c | Δt_k) of eq 5.3, stable for a step-like k_c and b_c in {0, 1/3}.
+    """log P(c_k = c | Δt_k) of eq 5.3, stable for a step-like k_c and at b_c = 0 or 1/3.
 
     P(+1) = b + (1 - 3b) S(k (Δt - o)) and P(-1) the same at -Δt. For "unchanged" the
     remainder is b + (1 - 3b) [S(x) - S(y)] with x = -k (Δt - o), y = -k (Δt + o), and
@@ -116,9 +116,8 @@ def log_critique(params: optimo.Params, c, dt) -> np.ndarray:
     """
     dt, c = np.asarray(dt, dtype=float), np.asarray(c, dtype=float)
     b, k, o = params.b_c, params.k_c, params.o_c
-    with np.errstate(divide="ignore"):
-        log_b = math.log(b) if b > 0 else -np.inf
-        log_rest = math.log1p(-3.0 * b) if b < 1.0 / 3.0 else -np.inf
+    log_b = math.log(b) if b > 0 else -np.inf
+    log_rest = math.log1p(-3.0 * b) if b < 1.0 / 3.0 else -np.inf
     x, y = -k * (dt - o), -k * (dt + o)
     gap = (x + _log1mexp(np.asarray(-2.0 * k * o)) - np.logaddexp(0.0, x)
            - np.logaddexp(0.0, y))
