@@ -171,7 +171,7 @@ def fit_section(seqs) -> None:
     t2 = time.perf_counter()
     top_ll, top = max(fine, key=lambda r: r[0])
     print(f"coarse: {t1 - t0:6.1f} s, {n_coarse} evaluations of up to 10 rows, {refused} "
-          f"rows refused; log-likelihoods {sorted(round(r[0], 1) for r in coarse)}")
+          f"rows refused; log-likelihoods {sorted(round(float(r[0]), 1) for r in coarse)}")
     print(f"refine: {t2 - t1:6.1f} s, {n_fine} evaluations of up to 2 rows, {refused_fine} "
           f"rows refused; best log-likelihood {top_ll:.2f} at sigma_t = {top[10]:.4f}, "
           f"sigma_f = {top[11]:.4f}")

@@ -45,6 +45,11 @@ nats, and each of those rows was refused.
 
 The loops that are not matrix products run compiled by numba where it is available
 (:mod:`optimo.dense_loops`); the numpy code here is the reference they are tested against.
+
+The engine pays per distinct table, so it suits many short sequences. On one sequence of 100
+windows (a table per step) :class:`optimo.batched.BatchedLikelihood` is faster at fixed noise
+scales: for ten parameter vectors it took 40 ms against this engine's 60 ms at 60 bins, and
+174 ms against 1,265 ms at 300 bins (``benchmarks/optimo_dense_bench.py``, one core).
 """
 
 from __future__ import annotations
