@@ -1,4 +1,4 @@
-"""Compiled loops for the histogram backend's windowed steps (numba; optional).
+"""Compiled loops for the histogram backend's windowed steps (numba; numpy is the fallback).
 
 A step of :mod:`optimo.histogram` multiplies the belief over source bins j by the scaled pairwise
 factor of eq 5.5 on each source's window of w destination bins b = start[j] + s, s = 0..w-1:
@@ -9,11 +9,12 @@ R is the transition's normaliser per source bin, K everything that depends on th
 only (the transition kernel, the critique), Q a factor over (source, destination) pairs laid out
 on a band of columns (the intervention; all ones on steps without one) and N everything that
 depends on the destination only (the feedback). The numpy path in :mod:`optimo.histogram`
-materialises m and sums it with ``numpy.bincount``; the loops here compute the same products in
-the same order without materialising them. That numpy path stays the reference: the tests
-compare the two. ``rims`` gives the values at the outermost window slots from which numpy then
-computes the window-cut bound of each step, the same way for both paths; the forward step only
-weighs that bound by the belief.
+materialises m and sums it with ``numpy.bincount``; the forward loops here compute the same
+products in the same order without materialising them (so the filtered beliefs agree to the last
+bit), the backward loop in another order (they agree to rounding). That numpy path stays the
+reference: the tests compare the two. ``rims`` gives the values at the outermost window slots,
+from which numpy then computes the window-cut bound of each step the same way for both paths;
+the forward step only weighs that bound by the belief.
 
 The functions are compiled on first use and cached on disk (``cache=True``), so a new process
 loads them instead of compiling again (``benchmarks/optimo_bench.py`` measures both). Where numba
