@@ -178,15 +178,20 @@ def test_demo_writes_metrics_plots_and_models(tmp_path, capsys):
     import optimo
 
     out_dir = tmp_path / "demo"
-    assert main(["demo", "--out", str(out_dir), "--users", "1", "--restarts", "1"]) == 0
+    assert main(["demo", "--out", str(out_dir), "--users", "2", "--restarts", "1"]) == 0
     table = pd.read_csv(out_dir / "metrics.csv")
-    assert list(table["model"]) == ["fitted", "true params"]
+    assert list(table["model"]) == ["cohort"] * 2 + ["pooled"] * 2 + ["true params"] * 2
     assert {"acc_i", "acc_c", "rmse_f", "logloss_i", "crps_f", "train_loglik"} <= set(table)
-    assert (out_dir / "beliefs_u00.png").stat().st_size > 10_000
+    theta = pd.read_csv(out_dir / "parameters.csv")
+    assert list(theta.columns) == ["user", "parameter", "true", "fitted"] and len(theta) == 20
     model = optimo.OPTIMo.load(out_dir / "model_u00.json")
-    assert model.window_s == 3.0 and model.summary["restarts"] == 1
+    assert model.window_s == 3.0 and model.population.source == "cohort"
+    assert theta.loc[theta["parameter"] == "w_tp", "fitted"].iloc[0] == model.params.w_tp
+    assert optimo.Population.load(out_dir / "population.json").users == 2
+    for name in ("beliefs_u00.png", "beliefs_u01.png", "recovery.png"):
+        assert (out_dir / name).stat().st_size > 10_000
     out = capsys.readouterr().out
-    assert "fitted" in out and f"to {out_dir}" in out
+    assert "cohort" in out and "time: sampling" in out and f"to {out_dir}" in out
     assert leftovers(tmp_path) == [] and leftovers(out_dir) == []
 
 
@@ -218,22 +223,32 @@ def test_demo_out_below_a_file(tmp_path, capsys):
     assert_bad_input(code, err, "argument --out", "is a file, so")
 
 
-@pytest.mark.parametrize("failure", [ValueError("fit failed"), KeyboardInterrupt()])
+@pytest.mark.parametrize("failure", [ValueError("plot failed"), KeyboardInterrupt()])
 def test_demo_that_fails_midway_writes_nothing(tmp_path, capsys, monkeypatch, failure):
     import optimo
+    from analysis import plots
     from datasets.synthetic import cohort_base
+    from optimo.cohort import CohortFit
 
     calls, staged = [], []
     out_dir = tmp_path / "demo"
+    draw = plots.plot_beliefs
 
-    def fit_then_fail(*args, **kwargs):  # the first user's model is saved, the second fails
+    def quick_cohort(train, **kwargs):     # fast and not fitted: the failure is what is tested
+        model = optimo.OPTIMo(cohort_base(), window_s=kwargs["window_s"])
+        pop = optimo.default_population()
+        return CohortFit(pop, {u: model for u in train}, model,
+                         {"rounds": 1, "history": [{"seconds": 0.0}], "pooled_seconds": 0.0})
+
+    def plot_then_fail(*args, **kwargs):   # the first user's files are staged, the second fails
         calls.append(1)
         if len(calls) == 2:
             staged.extend(p.name for p in out_dir.glob(".trustseek-partial-*/*"))
             raise failure
-        return optimo.OPTIMo(cohort_base(), window_s=kwargs["window_s"])  # fast, not fitted
+        return draw(*args, **kwargs)
 
-    monkeypatch.setattr(optimo, "fit", fit_then_fail)
+    monkeypatch.setattr(optimo, "fit_cohort", quick_cohort)
+    monkeypatch.setattr(plots, "plot_beliefs", plot_then_fail)
     out_dir.mkdir()
     (out_dir / "metrics.csv").write_text("earlier run\n")
     code, _, err = run(["demo", "--out", out_dir, "--users", "2", "--restarts", "1"], capsys)
@@ -241,7 +256,7 @@ def test_demo_that_fails_midway_writes_nothing(tmp_path, capsys, monkeypatch, fa
     if isinstance(failure, KeyboardInterrupt):
         assert code == 130 and "interrupted" in err
     else:
-        assert_bad_input(code, err, "fit failed")
+        assert_bad_input(code, err, "plot failed")
     assert sorted(p.name for p in out_dir.iterdir()) == ["metrics.csv"]
     assert (out_dir / "metrics.csv").read_text() == "earlier run\n"
     assert leftovers(tmp_path) == []
