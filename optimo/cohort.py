@@ -66,6 +66,10 @@ class CohortFit:
         User -> personalised :class:`~optimo.OPTIMo` (maximum a posteriori under the population).
     pooled : OPTIMo
         One Θ fitted to all users' evidence together.
+    alone : dict
+        User -> the fit of the first round, under the hyperprior alone (with the default
+        hyperprior: the single-user default of :func:`optimo.fit`, with the user's own restart
+        seed), to compare with what the cohort added.
     summary : dict
         What a methods section needs: users, steps, settings, rounds, how the population moved,
         per-user log-likelihoods, fits that ended on a bound, seconds.
@@ -75,6 +79,7 @@ class CohortFit:
     models: dict
     pooled: OPTIMo
     summary: dict = field(default_factory=dict)
+    alone: dict = field(default_factory=dict)
 
     def table(self) -> pd.DataFrame:
         """One row per user: the personalised Θ, its training log-likelihood and log prior."""
@@ -178,6 +183,8 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
             tasks.append((ev, pop, {**options, **kw}))
         out = _run(tasks, jobs, progress, f"cohort round {rounds}")
         models = [m for m, _ in out]
+        if predicted is None:
+            alone = {u: m for u, m in zip(users, models)}
         pictures = [p for _, p in out]
         if predicted is not None:
             moved = max(_mahalanobis(p.u, q, pic.curv, pop) for p, q, pic in
@@ -200,7 +207,7 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
     sigma_t = float(centre[10]) if fit_noise[0] else start_t
     sigma_f = float(centre[11]) if fit_noise[1] else start_f
     pop = Population(pop.mean, pop.sd, window_s, sigma_t, sigma_f, len(users), "cohort", {
-        "mean_se": _mean_se(pictures, pop).tolist(),
+        "mean_se": _mean_se(pictures, pop, hyper).tolist(),
         "rounds": rounds, "converged": bool(history[-1]["refit_vs_predicted"] < tol
                                             and history[-1]["mean_shift"] < tol),
         "history": history,
@@ -230,7 +237,7 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
     }
     if not summary["converged"]:
         log.warning("the cohort fit stopped after %d rounds without meeting tol=%g", rounds, tol)
-    return CohortFit(pop, user_models, pooled_model, summary)
+    return CohortFit(pop, user_models, pooled_model, summary, alone)
 
 
 def _params(u: np.ndarray, pop: Population):
@@ -347,13 +354,20 @@ def _empirical_bayes(pictures: list[_Picture], pop: Population, hyper: Populatio
     return new, list(means)
 
 
-def _mean_se(pictures: list[_Picture], pop: Population) -> np.ndarray:
-    """Standard error of the population mean per natural coordinate: each user's coordinate
-    estimates it with variance tau^2 plus the inverse curvature of their likelihood there."""
-    var = pop.sd[:pictures[0].u.size] ** 2
-    with np.errstate(divide="ignore"):
-        noise = np.stack([1.0 / np.maximum(np.diag(p.curv), 0.0) for p in pictures])
-    return 1.0 / np.sqrt(np.sum(1.0 / (var + noise), axis=0))
+def _mean_se(pictures: list[_Picture], pop: Population, hyper: Population) -> np.ndarray:
+    """Standard error of the population mean per natural coordinate.
+
+    The information the users' marginal likelihood carries about mu is
+    sum_j (P - P A_j^-1 P) with P = diag(1 / tau^2) and A_j = C_j + P (in one dimension,
+    1 / (tau^2 + 1 / c_j) per user), plus the hyperprior's; correlations between parameters
+    within a user are accounted for.
+    """
+    size = pictures[0].u.size
+    prec = np.diag(1.0 / pop.sd[:size] ** 2)
+    info = np.diag(1.0 / hyper.sd[:size] ** 2)
+    for p in pictures:
+        info += prec - prec @ np.linalg.inv(p.curv + prec) @ prec
+    return np.sqrt(np.diag(np.linalg.inv(0.5 * (info + info.T))))
 
 
 def _mahalanobis(u: np.ndarray, predicted: np.ndarray, curv: np.ndarray,

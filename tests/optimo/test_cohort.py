@@ -104,3 +104,25 @@ def test_natural_scale_round_trips_and_its_jacobian():
     # the misclick rate never reaches 0, where an observed critique could be impossible
     lo, hi = natural.natural_bounds(10)
     assert natural.from_natural(lo)[9] > 0
+
+
+def test_standard_error_of_the_population_mean_in_closed_form():
+    # independent coordinates: the mean's information is sum_j 1 / (tau^2 + 1 / c_j) plus the
+    # hyperprior's 1 / sd0^2
+    from optimo.cohort import _mean_se
+
+    rng = np.random.default_rng(0)
+    c = rng.uniform(0.5, 3, (7, N))
+    pictures = [_Picture(np.zeros(N), np.zeros(N), np.diag(cj), 0.0) for cj in c]
+    pop = optimo.Population(np.zeros(12), np.full(12, 1.5))
+    hyper = optimo.Population(np.zeros(12), np.full(12, 4.0))
+    want = 1 / np.sqrt((1 / (1.5**2 + 1 / c)).sum(axis=0) + 1 / 16)
+    np.testing.assert_allclose(_mean_se(pictures, pop, hyper), want, rtol=1e-12)
+    # a correlation within users widens it: a user who only sees u_0 + u_1 says nothing
+    # about u_0 alone
+    both = np.zeros((N, N))
+    both[:2, :2] = 5.0
+    wide = _mean_se([_Picture(np.zeros(N), np.zeros(N), both, 0.0)] * 7, pop, hyper)
+    narrow = _mean_se([_Picture(np.zeros(N), np.zeros(N), np.diag([5.0] * 2 + [0] * 8), 0.0)]
+                      * 7, pop, hyper)
+    assert wide[0] > 1.5 * narrow[0]
