@@ -17,7 +17,13 @@ W = 3 s, B = 300 bins). Ratios are reference time over ours (> 1 = faster).
   engine (``optimo.batched``, all 10 in one pass) against the exact backend one by one;
 * the time to personalise one user (five 60 s sessions at W = 3 s, 10 restarts) and its
   training log-likelihood next to that of the true parameters; with ``--users N``, also the
-  spread of that time over N users of a sampled cohort.
+  spread of that time over N users of a sampled cohort;
+* pooled fits of many short sequences (the public hybrid data's shape: 100 users x 5 one-window
+  trials, the data itself when ``../shared/data/hybrid-trust-vr`` is beside the checkout, else
+  sampled) at sigma_t = 0.005 and 0.1 and with both noise scales fitted, next to the cost of one
+  evaluation on the banded engine that fitted them before (the whole fit there took 190-700 s);
+* a cohort fit of ``--cohort-users`` users x 100 windows on ``--jobs`` processes, next to the
+  same users personalised one after another without the cohort.
 
     python benchmarks/optimo_bench.py [--steps 1000] [--dense-steps 100] [--restarts 10]
                                       [--users 8] [--only online,inference,compile]
@@ -44,7 +50,7 @@ from optimo.reference import dense_filter, dense_smooth
 
 from optimo_particle_bench import best_of  # this folder is on sys.path when run as a script
 
-SECTIONS = ("online", "inference", "compile", "particle", "batched", "fit")
+SECTIONS = ("online", "inference", "compile", "particle", "batched", "fit", "pooled", "cohort")
 #: The clock of the online and inference sections (--cpu-time: this process's CPU time, which
 #: other processes on a busy machine disturb far less than the wall clock).
 clock = time.perf_counter
@@ -222,6 +228,63 @@ def fit_section(params: optimo.Params, user, restarts: int, users: int) -> None:
               f" {below} of {len(cohort)} below the true parameters' training likelihood")
 
 
+def _short_sequences():
+    """100 users x 5 one-window trials: the hybrid data's training trials, or sampled."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "shared" / "data" / "hybrid-trust-vr"
+    if path.exists():
+        frames = datasets.read_hybrid_trust(path).frames
+        users = list(dict.fromkeys(frames["user"]))
+        return "hybrid VR data", [optimo.windows(frames, 3.0, user=u).sessions(0, 5)
+                                  for u in users]
+    users = datasets.sample_cohort(100, seed=3, sessions=5, session_s=3.0)
+    return "sampled", [u.evidence for u in users]
+
+
+def pooled_section(restarts: int) -> None:
+    source, seqs = _short_sequences()
+    print(f"\npooled fit of {len(seqs)} sequences x {len(seqs[0])} steps ({source}), "
+          f"{restarts} restarts, one process")
+    print(f"{'':40s}{'fit s':>8s}{'ms/eval':>10s}{'banded ms/eval':>16s}{'ratio':>8s}")
+    rng = np.random.default_rng(0)
+    for label, kw in (("sigma_t = 0.005", {"sigma_t": 0.005}), ("sigma_t = 0.1",
+                                                                {"sigma_t": 0.1}),
+                      ("sigma_t, sigma_f fitted", {"sigma_t": "fit", "sigma_f": "fit"})):
+        t0 = time.perf_counter()
+        model = optimo.fit(seqs, restarts=restarts, seed=0, **kw)
+        t_fit = time.perf_counter() - t0
+        sigma_t = model.params.sigma_t
+        points = np.stack([em.random_params(rng, sigma_t=sigma_t).vector() for _ in range(10)])
+        from optimo.dense import DenseLikelihood
+
+        dense = DenseLikelihood(seqs, 60)
+        rows = np.hstack([points, np.tile([sigma_t, model.params.sigma_f], (10, 1))])
+        t_dense, _ = best_of(lambda f=dense, x=rows: f(x), 2)
+        banded = BatchedLikelihood(seqs, 60, sigma_t, model.params.sigma_f)
+        t_band, _ = best_of(lambda f=banded, x=points: f(x), 1)
+        print(f"{label:40s}{t_fit:8.1f}{t_dense * 1e3:10.1f}{t_band * 1e3:16.1f}"
+              f"{t_band / t_dense:8.1f}   (10 vectors, 60 bins; fitted sigma_t "
+              f"{sigma_t:.3g}, sigma_f {model.params.sigma_f:.3g})")
+
+
+def cohort_section(users: int, jobs: int, restarts: int) -> None:
+    cohort = datasets.sample_cohort(users, seed=7, window_s=3.0)
+    train = {u.user: u.evidence.sessions(0, 5) for u in cohort}
+    t0 = time.perf_counter()
+    fitted = optimo.fit_cohort(train, restarts=restarts, jobs=jobs)
+    t_cohort = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for ev in train.values():
+        optimo.fit(ev, restarts=restarts)
+    t_alone = time.perf_counter() - t0
+    rounds = ", ".join(f"{h['seconds']:.1f}" for h in fitted.summary["history"])
+    print(f"\ncohort fit, {users} users x {len(next(iter(train.values())))} windows, "
+          f"{restarts} restarts, {jobs} processes: {t_cohort:.1f} s (rounds {rounds} s; pooled "
+          f"{fitted.summary['pooled_seconds']:.1f} s); the same users fitted alone one after "
+          f"another: {t_alone:.1f} s (ratio {t_alone / t_cohort:.2f})")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=1000)
@@ -231,6 +294,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--users", type=int, default=0,
                     help="also personalise this many users of a sampled cohort")
+    ap.add_argument("--cohort-users", type=int, default=20)
+    ap.add_argument("--jobs", type=int, default=2, help="processes of the cohort section")
     ap.add_argument("--cpu-time", action="store_true",
                     help="time the online and inference sections by this process's CPU time")
     ap.add_argument("--only", default=",".join(SECTIONS),
@@ -263,6 +328,10 @@ def main() -> None:
         batched_section(user.evidence.sessions(0, 5), args.repeats)
     if "fit" in only:
         fit_section(params, user, args.restarts, args.users)
+    if "pooled" in only:
+        pooled_section(args.restarts)
+    if "cohort" in only:
+        cohort_section(args.cohort_users, args.jobs, args.restarts)
 
 
 if __name__ == "__main__":

@@ -234,15 +234,17 @@ def _fit_critique(dt, c, params, prior_sd):
 
 
 def loglik_gradient(seqs: Sequence[Evidence], params: Params, backend: HistogramBackend,
-                    prior=None) -> tuple[float, np.ndarray]:
+                    prior=None, noise: bool = False) -> tuple[float, np.ndarray]:
     """Observed-data log-likelihood and its gradient with respect to Θ (in PERSONAL order).
 
     By Fisher's identity the gradient of log P(evidence | Θ) equals the expected gradient of
     the complete-data log-likelihood under the posterior of the latent pairs (t_{k-1}, t_k),
     which the histogram backend's forward-backward pass provides. Pair posteriors are summed
     over pairs that share every quantity a factor depends on before any factor is evaluated.
+    With ``noise`` the gradient has two more entries, d/d sigma_t (the bin masses and their
+    normalisers, eq 5.1) and d/d sigma_f (the truncated-normal feedback density, eq 5.4).
     """
-    total, grad = 0.0, np.zeros(len(PERSONAL))
+    total, grad = 0.0, np.zeros(len(PERSONAL) + (2 if noise else 0))
     centres, B = backend.centres, backend.bins
     span = 2 * B - 1                      # bin differences d = b - j lie in [-(B-1), B-1]
     for s in seqs:
@@ -265,18 +267,22 @@ def loglik_gradient(seqs: Sequence[Evidence], params: Params, backend: Histogram
         lo = ((dd - 0.5) / B - shift[c_]) / sigma
         hi = ((dd + 0.5) / B - shift[c_]) / sigma
         log_mass = log_normal_mass(lo, hi)
-        g_cfg = np.bincount(c_, weights=w_d[idx] * (phi_over_mass(lo, log_mass)
-                                                    - phi_over_mass(hi, log_mass)) / sigma,
-                            minlength=n_cfg)
+        phi_lo, phi_hi = phi_over_mass(lo, log_mass), phi_over_mass(hi, log_mass)
+        g_cfg = np.bincount(c_, weights=w_d[idx] * (phi_lo - phi_hi) / sigma, minlength=n_cfg)
+        if noise:   # d lo / d sigma = -lo / sigma, likewise for hi
+            grad[10] += np.sum(w_d[idx] * (phi_lo * np.nan_to_num(lo)
+                                           - phi_hi * np.nan_to_num(hi))) / sigma
         w_j = np.bincount(cfg[k] * B + j, weights=w, minlength=n_cfg * B)
         idx = np.flatnonzero(w_j)
         c_, jj = idx // B, idx % B
         mu = centres[jj] + shift[c_]
         a0, a1 = -mu / sigma, (1 - mu) / sigma
         log_z = log_normal_mass(a0, a1)
-        g_cfg -= np.bincount(c_, weights=w_j[idx] * (phi_over_mass(a0, log_z)
-                                                     - phi_over_mass(a1, log_z)) / sigma,
-                             minlength=n_cfg)
+        phi_a0, phi_a1 = phi_over_mass(a0, log_z), phi_over_mass(a1, log_z)
+        g_cfg -= np.bincount(c_, weights=w_j[idx] * (phi_a0 - phi_a1) / sigma, minlength=n_cfg)
+        if noise:
+            grad[10] -= np.sum(w_j[idx] * (phi_a0 * a0 - phi_a1 * a1)) / sigma
+            grad[11] += _feedback_sigma_slope(s, k, b, w, centres, params.sigma_f)
         grad[0:3] += np.stack([np.ones(n_cfg), inputs[:, 0], inputs[:, 0] - inputs[:, 1]]) @ g_cfg
         # eq 5.2 depends on the pair through (i, e, b, d); d log S(+-z) / dz = +-S(-+z)
         seen = ~np.isnan(s.i[k])
@@ -301,3 +307,21 @@ def loglik_gradient(seqs: Sequence[Evidence], params: Params, backend: Histogram
             grad[7:10] += Critique(s.c, params).log_prob_gradient(
                 (idx % span - (B - 1)) / B, (idx // span - 1).astype(float)) @ agg[idx]
     return total, grad
+
+
+def _feedback_sigma_slope(s: Evidence, k, b, w, centres, sigma: float) -> float:
+    """d/d sigma_f of eq 5.4's log density, expected under the smoothed beliefs of the steps
+    with feedback: z^2 / sigma - 1 / sigma - d log Z(t) / d sigma, z = (f - t) / sigma and
+    Z(t) the mass of N(t, sigma) on [0, 1]."""
+    seen = ~np.isnan(s.f[k])
+    if not seen.any():
+        return 0.0
+    key = k[seen] * len(centres) + b[seen]
+    agg = np.bincount(key, weights=w[seen])
+    idx = np.flatnonzero(agg)
+    t, f = centres[idx % len(centres)], s.f[idx // len(centres)]
+    z = (f - t) / sigma
+    b0, b1 = -t / sigma, (1.0 - t) / sigma
+    log_z = log_normal_mass(b0, b1)
+    dlog_z = (phi_over_mass(b0, log_z) * b0 - phi_over_mass(b1, log_z) * b1) / sigma
+    return float(agg[idx] @ ((z * z - 1.0) / sigma - dlog_z))

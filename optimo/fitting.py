@@ -190,23 +190,12 @@ class Objective:
         return ll + lp, grad_u + glp, ll
 
     def _exact_point(self, u: np.ndarray) -> tuple[float, np.ndarray]:
-        """The exact backend's log-likelihood and Θ-gradient (noise scales by differences)."""
-        params = self.params(u)
-        grad = np.zeros(self.size)
+        """The exact backend's log-likelihood and gradient (noise scales included if fitted)."""
         try:
-            ll, grad[:len(PERSONAL)] = loglik_gradient(self.seqs, params, self._exact,
-                                                       self.prior)
+            ll, grad = loglik_gradient(self.seqs, self.params(u), self._exact, self.prior,
+                                       noise=self.size > len(PERSONAL))
         except ValueError:   # evidence impossible under these parameters
-            return -math.inf, grad
-        for j in np.flatnonzero(self.free[len(PERSONAL):]):
-            name = NAMES[len(PERSONAL) + j]
-            value = getattr(params, name)
-            h = 1e-6 * value
-            sides = []
-            for x in (value + h, value - h):
-                model = OPTIMo(params.replace(**{name: x}), self._exact)
-                sides.append(sum(model.filter(s, prior=self.prior).loglik for s in self.seqs))
-            grad[len(PERSONAL) + j] = (sides[0] - sides[1]) / (2 * h)
+            return -math.inf, np.zeros(self.size)
         return ll, grad
 
 

@@ -72,9 +72,11 @@ _KIND = {
     "w_ie": ("asinh", 1.0), "o_c": ("log", 1.0), "k_c": ("log", 1.0), "b_c": ("logit3", 1.0),
     "sigma_t": ("log", 1.0), "sigma_f": ("log", 1.0),
 }
-#: Smallest positive values of the log-scaled parameters a fit may reach (0 is approached, not met).
-_FLOOR = {"o_c": 1e-9, "k_c": 1e-3, "sigma_t": 1e-4, "sigma_f": 1e-3}
-_CEIL = {"sigma_t": 1.0, "sigma_f": 1.0}
+#: Smallest positive values of the log-scaled parameters a fit may reach (0 is approached, not
+#: met). A fitted sigma_t stays above a third of a bin at B = 300, a fitted sigma_f above the
+#: 0.01 resolution of the feedback grid (§5.2.4); narrower noise could not be told apart.
+_FLOOR = {"o_c": 1e-9, "k_c": 1e-3, "sigma_t": 1e-3, "sigma_f": 1e-2}
+_CEIL = {"sigma_t": 0.5, "sigma_f": 0.5}
 _LOGIT_RANGE = 30.0        # b_c in [sigmoid(-30) / 3, sigmoid(30) / 3] = [3e-14, 1/3 - 3e-14]
 
 _KINDS = np.array([_KIND[n][0] for n in NAMES])

@@ -100,7 +100,10 @@ def test_natural_scale_round_trips_and_its_jacobian():
     np.testing.assert_allclose(natural.to_natural(theta), u, rtol=1e-9, atol=1e-9)
     h = 1e-6
     numeric = (natural.from_natural(u + h) - natural.from_natural(u - h)) / (2 * h)
-    np.testing.assert_allclose(natural.jacobian(u), numeric, rtol=1e-5, atol=1e-12)
+    lo, hi = natural.natural_bounds(12)
+    inside = (u > lo + 2 * h) & (u < hi - 2 * h)      # draws are clipped into the bounds
+    np.testing.assert_allclose(natural.jacobian(u)[inside], numeric[inside], rtol=1e-5,
+                               atol=1e-12)
     # the misclick rate never reaches 0, where an observed critique could be impossible
     lo, hi = natural.natural_bounds(10)
     assert natural.from_natural(lo)[9] > 0

@@ -16,7 +16,13 @@ from optimo_cases import MODERATE, random_evidence
 def test_likelihood_gradient_matches_finite_differences(params):
     ev = random_evidence(np.random.default_rng(7), 30)
     backend = optimo.HistogramBackend(bins=150)
-    _, grad = em.loglik_gradient([ev], params, backend)
+    _, grad = em.loglik_gradient([ev], params, backend, noise=True)
+    for n, name in ((10, "sigma_t"), (11, "sigma_f")):
+        value = getattr(params, name)
+        h = 1e-6 * value
+        f = [optimo.OPTIMo(params.replace(**{name: x}), backend).filter(ev).loglik
+             for x in (value + h, value - h)]
+        assert grad[n] == pytest.approx((f[0] - f[1]) / (2 * h), rel=1e-5), name
     theta = params.vector()
     for n, name in enumerate(PERSONAL):
         h = 1e-6 * max(abs(theta[n]), 1e-2)
