@@ -234,8 +234,17 @@ class DenseLikelihood:
         return thetas
 
     def __call__(self, thetas: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Log-likelihoods (R,), gradients (R, 12) and ``ok`` flags (R,) of rows (R, 12)."""
-        return _Pass(self, self.check(thetas)).run()
+        """Log-likelihoods (R,), gradients (R, 12) and ``ok`` flags (R,) of rows (R, 12).
+
+        Afterwards ``estimate`` (R,) holds every row's log-likelihood as computed, certified or
+        not (-inf where the evidence was impossible): a refused row's value may be off by more
+        than the certificate allows, but is still a fair picture of a point far down the hill.
+        """
+        run = _Pass(self, self.check(thetas))
+        out = run.run()
+        with np.errstate(invalid="ignore"):
+            self.estimate = np.where(run.bad | ~np.isfinite(run.loglik), -np.inf, run.loglik)
+        return out
 
 
 def _columns(thetas: np.ndarray, extra_dims: int) -> SimpleNamespace:

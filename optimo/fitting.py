@@ -171,21 +171,33 @@ class Objective:
             grad = grad - pen
         return value, grad
 
-    def __call__(self, us: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Log posterior (R,), its natural gradient (R, n) and the log-likelihood (R,)."""
+    def __call__(self, us: np.ndarray,
+                 floor: float = -math.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Log posterior (R,), its natural gradient (R, n) and the log-likelihood (R,).
+
+        A point the engine refuses is recomputed by the exact backend, unless the engine's own
+        estimate of its log posterior lies below ``floor`` (the climbs pass 1000 nats below
+        the best value any of them has reached): such a point only tells a line search to step
+        back, and gets that estimate with a zero gradient.
+        """
         us = np.atleast_2d(np.asarray(us, dtype=float))
         thetas = from_natural(us)
+        lp, glp = self.log_prior(us)
+        estimate = None
         if self.engine == "dense":
             rows = thetas if self.size > len(PERSONAL) else np.hstack(
                 [thetas, np.tile([self.template.sigma_t, self.template.sigma_f],
                                  (len(thetas), 1))])
             ll, grad, ok = self._lik(rows)
             grad = grad[:, :self.size]
+            estimate = self._lik.estimate
         else:
             ll, grad, ok = self._lik(thetas)
         for n in np.flatnonzero(~ok).tolist():
-            ll[n], grad[n] = self._exact_point(us[n])
-        lp, glp = self.log_prior(us)
+            if estimate is not None and estimate[n] + lp[n] < floor:
+                ll[n], grad[n] = estimate[n], 0.0
+            else:
+                ll[n], grad[n] = self._exact_point(us[n])
         grad_u = np.where(self.free, grad * jacobian(us), 0.0)
         return ll + lp, grad_u + glp, ll
 
@@ -434,7 +446,9 @@ def climb(objective: Objective, runs: Sequence[Climb], max_iter: int, abandon: b
     finished: dict[int, Climb] = {}
 
     def evaluate(live, points):
-        value, grad, ll = objective(np.stack(points))
+        reached = [b for b in best if np.isfinite(b)]
+        floor = max(reached) - 1000.0 if reached else -math.inf
+        value, grad, ll = objective(np.stack(points), floor=floor)
         for n, r in enumerate(live):
             best[r] = max(best[r], value[n])
         replies = []
