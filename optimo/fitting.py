@@ -208,6 +208,9 @@ class Objective:
                                        noise=self.size > len(PERSONAL))
         except ValueError:   # evidence impossible under these parameters
             return -math.inf, np.zeros(self.size)
+        except FloatingPointError as exc:   # beyond what doubles hold; a point to step back from
+            log.warning("exact likelihood failed at %s: %s", self.params(u), exc)
+            return -math.inf, np.zeros(self.size)
         return ll, grad
 
 

@@ -810,14 +810,18 @@ class _Run:
         betas = np.empty_like(alphas)
         betas[K] = beta = np.ones(B)
         for k in range(K - 1, -1, -1):
-            if k in self.fallback:
+            scaled = None if k in self.fallback else self._backward_step(k, beta, alphas[k])
+            # a scaled step whose every reachable term underflowed is redone in log space
+            if scaled is None or not np.any(scaled[alphas[k] > 0] > 0):
+                if k in self.dense_steps:
+                    dest = self.dense_dest
+                else:
+                    dest = self.starts[self.placement[k]][:, None] + np.arange(self.width)
                 with np.errstate(divide="ignore"):
-                    log_beta = logsumexp(self._log_table(k) + np.log(beta)[None, :], axis=1)
+                    log_beta = logsumexp(self._log_table(k) + np.log(beta)[dest], axis=1)
                 log_beta[alphas[k] == 0] = -np.inf
-                beta = np.exp(log_beta - log_beta.max())
-            else:
-                beta = self._backward_step(k, beta, alphas[k])
-            betas[k] = beta
+                scaled = np.exp(log_beta - log_beta.max())
+            betas[k] = beta = scaled
         post = alphas * betas
         total = post.sum(axis=1)
         if not np.all(total > 0):

@@ -281,3 +281,22 @@ def test_kalman_rts_limit():
     np.testing.assert_allclose(ps.reshape(-1), ps_manual, rtol=1e-9)  # same smoother variances
     np.testing.assert_allclose(smooth.mean, xs_manual, atol=2e-5)
     np.testing.assert_allclose(smooth.std, np.sqrt(ps_manual), rtol=2e-3)
+
+
+def test_a_backward_step_that_underflows_is_redone_in_log_space():
+    # a line search's point at the corner of the bounds (w_ib = w_it = -1e4): every term of the
+    # compiled backward step at t_0 underflowed and the smoother raised "smoothed belief
+    # vanished"; the step is now redone in log space and both paths agree
+    import datasets
+
+    user = datasets.sample_cohort(6, seed=7)[5]
+    ev = user.evidence.sessions(0, 5)
+    params = optimo.Params(w_tb=0.001188271849211325, w_tp=0.0028459854366535277,
+                           w_td=0.0012429327107546483, w_ib=-1e4, w_it=-1e4,
+                           w_id=-59417.425055713844, w_ie=2.089610830822112,
+                           o_c=5.584659600996612e-07, k_c=0.29640130966790923,
+                           b_c=0.005925737502087587)
+    fast = optimo.OPTIMo(params, optimo.HistogramBackend(60, compiled=True)).smooth(ev)
+    plain = optimo.OPTIMo(params, optimo.HistogramBackend(60, compiled=False)).smooth(ev)
+    assert fast.loglik == plain.loglik and np.isfinite(fast.loglik)
+    np.testing.assert_allclose(fast.probs, plain.probs, atol=1e-12)
