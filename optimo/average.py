@@ -9,15 +9,19 @@ Gaussian at the maximum a posteriori whose precision is the curvature of the log
 exact gradient differenced centrally) plus the population's, with M draws in antithetic pairs and
 equal weights.
 
-**What was chosen and why.** On 6 users sampled from the model (train on sessions 1-5, predict
-6-10; 16 draws), the Laplace mixture against the MAP point estimate: intervention log-loss 0.36
-against 0.52 (true parameters 0.30), feedback CRPS 0.055 against 0.079 (true 0.042), RMSE of the
-predictive-mean feedback 0.093 against 0.128 (true 0.072); the thesis's MLE-based accuracies
-hardly moved (acc_i 0.825 against 0.837, rmse_f 0.134 against 0.138). Importance-weighting the
-same draws by posterior over Gaussian density (effective sample size about 8 of 16) scored worse
-than equal weights on every proper score (CRPS 0.075, log-loss 0.47), so the weights stay equal:
-the Gaussian is wider than the posterior in the drift directions where the likelihood is
-overconfident, and that width is what generalises.
+**What was chosen and why.** On 6 users sampled from the model (seeds 123 and 7; train on
+sessions 1-5, predict 6-10; 16 draws), the Laplace mixture against the MAP point estimate:
+intervention log-loss 0.36 against 0.52 (true parameters 0.30), feedback CRPS 0.055 against 0.079
+(true 0.042), RMSE of the predictive-mean feedback 0.093 against 0.128 (true 0.072); the thesis's
+MLE-based accuracies hardly moved (acc_i 0.825 against 0.837, rmse_f 0.134 against 0.138).
+Importance-weighting the same draws by posterior over Gaussian density (effective sample size
+about 8 of 16) scored worse than equal weights on every proper score (CRPS 0.075, log-loss 0.47),
+so the weights stay equal: the Gaussian is wider than the posterior in the drift directions where
+the likelihood is overconfident, and that width is what generalises. On three further cohorts of
+six users (seed 3 of ``benchmarks/optimo_generalisation.py``) the gains were small or absent
+(CRPS 0.085 against 0.085, 0.058 against 0.063, 0.090 against 0.096) and the MLE-based rmse_f was
+worse on the in-model one (0.180 against 0.160): the MLE of a wide mixture is a poor point
+forecast. Hence an option, not the default.
 
 The weights are fixed: evidence after training moves each component's belief over trust, not the
 weights (re-fit to learn Θ from new sessions). The mixture costs M times a single model.
