@@ -29,7 +29,6 @@ weights (re-fit to learn Θ from new sessions). The mixture costs M times a sing
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +38,7 @@ from scipy.special import logsumexp
 
 from .beliefs import Belief, BeliefResult, Prediction
 from .evidence import Evidence
+from .files import check_format, read_json, write_json
 from .model import OPTIMo, as_belief
 
 FORMAT = "optimo-average"
@@ -218,22 +218,18 @@ class ModelAverage:
 
     def save(self, path: str | Path) -> None:
         """Write the mixture as JSON (its point model and every component)."""
-        from .model import _jsonable
-
-        Path(path).write_text(json.dumps(self.to_dict(), indent=2, default=_jsonable) + "\n")
+        write_json(path, self.to_dict())
 
     @classmethod
     def load(cls, path: str | Path) -> ModelAverage:
         """Read a mixture written by :meth:`save`; a malformed file raises ``ValueError``."""
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-            if data.get("format") != FORMAT or data.get("version") != FORMAT_VERSION:
-                raise ValueError(f"format must be {FORMAT!r} version {FORMAT_VERSION}")
-            return cls([OPTIMo.from_dict(d) for d in data["components"]], data["weights"],
-                       OPTIMo.from_dict(data["point"]))
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as exc:
-            raise ValueError(f"{path}: not a usable OPTIMo model-average file: {exc}") from None
+        return read_json(path, "OPTIMo model-average", cls.from_dict)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ModelAverage:
+        check_format(data, FORMAT, FORMAT_VERSION)
+        return cls([OPTIMo.from_dict(d) for d in data["components"]], data["weights"],
+                   OPTIMo.from_dict(data["point"]))
 
 
 class MixtureOnline:

@@ -8,7 +8,6 @@ persistence. The same object serves offline analyses and the control loop.
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +15,7 @@ import numpy as np
 from .beliefs import Belief, BeliefResult, Prediction
 from .cpds import FEEDBACK_GRID, Feedback, build_network
 from .evidence import Evidence
+from .files import check_format, read_json, write_json
 from .histogram import HistogramBackend
 from .params import PERSONAL, Params
 
@@ -173,28 +173,16 @@ class OPTIMo:
 
     def save(self, path: str | Path) -> None:
         """Write the model as JSON (format version, Θ, sigmas, window, backend, training)."""
-        Path(path).write_text(json.dumps(self.to_dict(), indent=2, default=_jsonable) + "\n")
+        write_json(path, self.to_dict())
 
     @classmethod
     def load(cls, path: str | Path) -> OPTIMo:
         """Read a model written by :meth:`save`; a malformed file raises ``ValueError``."""
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}: not valid JSON ({exc})") from None
-        try:
-            return cls.from_dict(data)
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"{path}: not a usable OPTIMo model file: {exc}") from None
+        return read_json(path, "OPTIMo model", cls.from_dict)
 
     @classmethod
     def from_dict(cls, data: dict) -> OPTIMo:
-        if not isinstance(data, dict) or data.get("format") != FORMAT:
-            raise ValueError(f"format must be {FORMAT!r}")
-        if data.get("version") != FORMAT_VERSION:
-            raise ValueError(f"format version {data.get('version')!r} is not supported "
-                             f"(this package reads version {FORMAT_VERSION})")
+        check_format(data, FORMAT, FORMAT_VERSION)
         theta = data["theta"]
         missing = [n for n in PERSONAL if n not in theta]
         if missing:
@@ -211,14 +199,6 @@ class OPTIMo:
             population = Population.from_dict(data["population"])
         return cls(params, _make_backend(data["backend"]), window, data.get("training") or {},
                    population)
-
-
-def _jsonable(x):
-    if isinstance(x, (np.floating, np.integer)):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    raise TypeError(f"cannot store {type(x).__name__} in a model file")
 
 
 # the online estimator lives in its own module; re-exported here for existing imports

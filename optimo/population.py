@@ -48,7 +48,6 @@ by W / 3 and w_id and k_c divided by it (a change over a longer window is larger
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,6 +56,7 @@ import numpy as np
 import pandas as pd
 from scipy.special import expit, logit
 
+from .files import check_format, read_json, write_json
 from .params import BOUNDS, PERSONAL, Params
 
 FORMAT = "optimo-population"
@@ -258,15 +258,11 @@ class Population:
 
     def save(self, path: str | Path) -> None:
         """Write the population as JSON (format name and version, natural-scale mean and sd)."""
-        Path(path).write_text(json.dumps(self.to_dict(), indent=2, default=_jsonable) + "\n")
+        write_json(path, self.to_dict())
 
     @classmethod
     def from_dict(cls, data: dict) -> Population:
-        if not isinstance(data, dict) or data.get("format") != FORMAT:
-            raise ValueError(f"format must be {FORMAT!r}")
-        if data.get("version") != FORMAT_VERSION:
-            raise ValueError(f"format version {data.get('version')!r} is not supported "
-                             f"(this package reads version {FORMAT_VERSION})")
+        check_format(data, FORMAT, FORMAT_VERSION)
         if list(data.get("names", [])) != list(NAMES):
             raise ValueError(f"names must be {list(NAMES)}")
         scales = data.get("scales", {})
@@ -279,23 +275,7 @@ class Population:
     @classmethod
     def load(cls, path: str | Path) -> Population:
         """Read a population written by :meth:`save`; a malformed file raises ``ValueError``."""
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}: not valid JSON ({exc})") from None
-        try:
-            return cls.from_dict(data)
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"{path}: not a usable OPTIMo population file: {exc}") from None
-
-
-def _jsonable(x):
-    if isinstance(x, (np.floating, np.integer)):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    raise TypeError(f"cannot store {type(x).__name__} in a population file")
+        return read_json(path, "OPTIMo population", cls.from_dict)
 
 
 def default_population(window_s: float = 3.0, sigma_t: float = 0.005,
