@@ -105,7 +105,7 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
                population: Population | str = "default", window_s: float | None = None,
                sigma_t: float | str | None = None, sigma_f: float | str | None = None,
                bins: int = 300,
-               coarse_bins: int | None = 60, max_rounds: int = 6, tol: float = 0.05,
+               coarse_bins: int | None = 60, max_rounds: int = 10, tol: float = 0.05,
                pooled: bool = True, prior=None, progress: bool = False) -> CohortFit:
     """Learn a population from a cohort and personalise every user under it (empirical Bayes).
 

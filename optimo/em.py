@@ -16,6 +16,24 @@ its best iterate by that likelihood. An optional Gaussian prior on Θ (``prior_s
 M-step into a MAP step, which keeps separable intervention data from driving weights to their
 bounds.
 
+How it predicts held-out sessions (``benchmarks/optimo_generalisation.py --hard``, seeds 4 and 5,
+twelve users per sampler, train on sessions 1-5, predict 6-10; mean over users):
+
+=====================  ========  =======  =============  ========  =======  ==============
+                       project's sampler                 independent sampler
+---------------------  --------------------------------  ---------------------------------
+model                  acc_i     rmse_f   impossible     acc_i     rmse_f   impossible
+=====================  ========  =======  =============  ========  =======  ==============
+true parameters        0.911     0.079    0              0.828     0.089    0
+hard EM                0.838     0.099    0.08           0.807     0.157    1.17
+maximum likelihood     0.871     0.117    0.58           0.796     0.169    2.00
+``optimo.fit`` default 0.871     0.083    0              0.818     0.124    0
+=====================  ========  =======  =============  ========  =======  ==============
+
+("impossible": test steps per user whose observed outcome the fit gave probability 0, so the
+log-loss is infinite.) Hard EM predicts feedback better than maximum likelihood and interventions
+worse on the project's sampler; both lose to the fit under a population.
+
 :func:`loglik_gradient` gives the observed-data log-likelihood and its exact gradient from one
 forward-backward pass of the histogram backend (Fisher's identity); :mod:`optimo.fitting` climbs
 the log posterior with it where the batched engine refuses a point.
