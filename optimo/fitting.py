@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import optimize
+from scipy.special import ndtr
 
 from .batched import BatchedLikelihood
 from .em import _em, loglik_gradient
@@ -102,6 +103,7 @@ class Objective:
                  prior, population: Population | None, prior_sd: dict[str, float],
                  fit_noise: tuple[bool, bool] = (False, False), engine: str = "auto"):
         self.seqs, self.prior = list(seqs), prior
+        self._reports = int(sum(np.count_nonzero(~np.isnan(x.f)) for x in self.seqs))
         self.template = Params(sigma_t=sigma_t, sigma_f=sigma_f)
         self.population = population
         self.prior_sd = np.array([prior_sd.get(n, np.inf) for n in PERSONAL])
@@ -175,36 +177,62 @@ class Objective:
                  floor: float = -math.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Log posterior (R,), its natural gradient (R, n) and the log-likelihood (R,).
 
-        A point the engine refuses is recomputed by the exact backend, unless the engine's own
-        estimate of its log posterior lies below ``floor`` (the climbs pass 1000 nats below
-        the best value any of them has reached): such a point only tells a line search to step
-        back, and gets that estimate with a zero gradient.
+        A point the engine refuses is recomputed by the exact backend. If its log posterior
+        lies below ``floor`` (the climbs pass 1000 nats below the best value any of them has
+        reached) it only tells a line search to step back: it gets its value, from the dense
+        engine's own estimate or the exact filter, with a zero gradient, and the exact
+        gradient (a smoothing pass, slow at such points) is not computed.
         """
         us = np.atleast_2d(np.asarray(us, dtype=float))
         thetas = from_natural(us)
         lp, glp = self.log_prior(us)
-        estimate = None
-        if self.engine == "dense":
+        # a point whose prior alone puts it below the floor, whatever the data, is not computed:
+        # it gets the likelihood's upper bound, and the prior's gradient leads the search back
+        ll, grad = self.ceiling(thetas), np.zeros((len(us), self.size))
+        ok = np.ones(len(us), dtype=bool)
+        estimate = np.full(len(us), -math.inf)
+        live = np.flatnonzero(lp + ll >= floor)
+        if live.size and self.engine == "dense":
             rows = thetas if self.size > len(PERSONAL) else np.hstack(
                 [thetas, np.tile([self.template.sigma_t, self.template.sigma_f],
                                  (len(thetas), 1))])
-            ll, grad, ok = self._lik(rows)
-            grad = grad[:, :self.size]
-            estimate = self._lik.estimate
-        else:
-            ll, grad, ok = self._lik(thetas)
+            ll[live], g, ok[live] = self._lik(rows[live])
+            grad[live] = g[:, :self.size]
+            estimate[live] = self._lik.estimate
+        elif live.size:
+            ll[live], grad[live], ok[live] = self._lik(thetas[live])
         for n in np.flatnonzero(~ok).tolist():
-            if estimate is not None and estimate[n] + lp[n] < floor:
+            if estimate[n] + lp[n] < floor:
                 ll[n], grad[n] = estimate[n], 0.0
             else:
-                ll[n], grad[n] = self._exact_point(us[n])
+                ll[n], grad[n] = self._exact_point(us[n], floor - lp[n])
         grad_u = np.where(self.free, grad * jacobian(us), 0.0)
         return ll + lp, grad_u + glp, ll
 
-    def _exact_point(self, u: np.ndarray) -> tuple[float, np.ndarray]:
-        """The exact backend's log-likelihood and gradient (noise scales included if fitted)."""
+    def ceiling(self, thetas: np.ndarray) -> np.ndarray:
+        """An upper bound (R,) on the log-likelihood of each parameter row (R, n).
+
+        Every factor of eqs 5.1-5.3 is a probability (at most 1); the feedback density of
+        eq 5.4 is at most 1 / (sigma_f sqrt(2 pi) (Phi(1 / sigma_f) - 1/2)), its truncation
+        to [0, 1] keeping at least that mass.
+        """
+        sigma_f = (thetas[:, 11] if self.size > len(PERSONAL)
+                   else np.full(len(thetas), self.template.sigma_f))
+        peak = -np.log(sigma_f * math.sqrt(2 * math.pi)) - np.log(ndtr(1.0 / sigma_f) - 0.5)
+        return self._reports * np.maximum(peak, 0.0)
+
+    def _exact_point(self, u: np.ndarray,
+                     floor: float = -math.inf) -> tuple[float, np.ndarray]:
+        """The exact backend's log-likelihood and gradient (noise scales included if fitted);
+        only the log-likelihood, with a zero gradient, where it lies below ``floor``."""
+        params = self.params(u)
         try:
-            ll, grad = loglik_gradient(self.seqs, self.params(u), self._exact, self.prior,
+            if floor > -math.inf:
+                model = OPTIMo(params, self._exact)
+                ll = sum(model.filter(s, prior=self.prior).loglik for s in self.seqs)
+                if ll < floor:
+                    return ll, np.zeros(self.size)
+            ll, grad = loglik_gradient(self.seqs, params, self._exact, self.prior,
                                        noise=self.size > len(PERSONAL))
         except ValueError:   # evidence impossible under these parameters
             return -math.inf, np.zeros(self.size)
@@ -251,7 +279,7 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         always computes exact histogram likelihoods on ``bins`` bins.
     init : sequence of Params
         Extra starting points, climbed before the drawn ones; their noise scales must equal the
-        fit's.
+        fit's fixed ones (a fitted scale starts from theirs).
     method : {"ml", "hard", "hard+ml"}
         ``"ml"`` (default) climbs the log posterior itself with a bounded quasi-Newton method
         (exact gradient by Fisher's identity). ``"hard"`` is the thesis's hard EM alone

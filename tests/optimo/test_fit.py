@@ -240,3 +240,22 @@ def test_objective_gradient_in_the_noise_coordinates():
     assert params.sigma_t == pytest.approx(0.01) and params.sigma_f == pytest.approx(0.08)
     assert value[0] == pytest.approx(exact_loglik(params, ev, 80)
                                      + float(pop.log_density(u)[0]), rel=1e-9)
+
+
+def test_the_likelihood_ceiling_bounds_every_likelihood():
+    # the climbs skip points whose prior alone puts them below reach; that relies on this bound
+    from optimo.fitting import Objective
+
+    rng = np.random.default_rng(11)
+    ev = random_evidence(rng, 20, pf=0.5)
+    obj = Objective([ev], 60, 0.005, 0.1, None, None, {}, fit_noise=(True, True))
+    lo, hi = population.natural_bounds(12)
+    points = lo + (hi - lo) * rng.uniform(size=(40, 12))
+    points[:20] = optimo.default_population().sample(rng, 20, 12)    # ordinary ones too
+    ceiling = obj.ceiling(population.from_natural(points))
+    for u, top in zip(points, ceiling):
+        try:
+            ll = exact_loglik(obj.params(u), ev, 60)
+        except optimo.ImpossibleEvidenceError:
+            continue
+        assert ll <= top, obj.params(u)
