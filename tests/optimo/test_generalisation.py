@@ -104,7 +104,7 @@ def test_a_new_user_starts_better_from_a_population(fitted):
     source, _, fit, _ = fitted
     if source != "model":
         pytest.skip("one population is enough")
-    new = datasets.sample_cohort(USERS + 3, seed=41)[USERS:]
+    new = datasets.sample_cohort(USERS + 6, seed=41)[USERS:]
     with_pop, without = [], []
     for user in new:
         train, test = user.evidence.sessions(0, 2), user.evidence.sessions(2, 10)
