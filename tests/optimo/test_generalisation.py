@@ -35,7 +35,11 @@ def _cohort(source):
     return {u.user: (*_split(u.evidence), None) for u in users}
 
 
-@pytest.fixture(scope="module", params=["model", "independent", "reputation"])
+ALL = ["model", "independent", "reputation"]
+IN_MODEL = ["model", "independent"]
+
+
+@pytest.fixture(scope="module")
 def fitted(request):
     users = _cohort(request.param)
     fit = optimo.fit_cohort({u: v[0] for u, v in users.items()}, restarts=6, jobs=2)
@@ -54,6 +58,7 @@ def _mean(scores, model, name):
     return float(np.mean([getattr(s[model], name) for s in scores.values()]))
 
 
+@pytest.mark.parametrize("fitted", ALL, indirect=True)
 def test_no_fit_or_evaluation_fails_and_no_outcome_is_impossible(fitted):
     _, _, fit, scores = fitted
     for per_user in scores.values():
@@ -66,10 +71,9 @@ def test_no_fit_or_evaluation_fails_and_no_outcome_is_impossible(fitted):
     assert fit.summary["converged"] and fit.population.users == USERS
 
 
+@pytest.mark.parametrize("fitted", IN_MODEL, indirect=True)
 def test_in_model_cohorts_predict_almost_as_well_as_the_truth(fitted):
-    source, _, _, scores = fitted
-    if source == "reputation":
-        pytest.skip("no true parameters out of model")
+    _, _, _, scores = fitted
     truth_i, truth_f = _mean(scores, "truth", "acc_i"), _mean(scores, "truth", "rmse_f")
     assert truth_i - _mean(scores, "cohort", "acc_i") < 0.05
     assert _mean(scores, "cohort", "rmse_f") - truth_f < 0.05
@@ -77,19 +81,17 @@ def test_in_model_cohorts_predict_almost_as_well_as_the_truth(fitted):
     assert _mean(scores, "cohort", "logloss_i") < _mean(scores, "truth", "logloss_i") + 0.1
 
 
+@pytest.mark.parametrize("fitted", ["reputation"], indirect=True)
 def test_out_of_model_beats_persistence(fitted):
-    source, _, _, scores = fitted
-    if source != "reputation":
-        pytest.skip("persistence is the out-of-model yardstick")
+    _, _, _, scores = fitted
     persistence = np.mean([s["persistence"] for s in scores.values()])
     assert _mean(scores, "cohort", "rmse_f") < persistence
     assert _mean(scores, "alone", "rmse_f") < persistence
 
 
+@pytest.mark.parametrize("fitted", IN_MODEL, indirect=True)
 def test_population_centre_lies_among_the_users(fitted):
-    source, users, fit, _ = fitted
-    if source == "reputation":
-        pytest.skip("no true parameters out of model")
+    _, users, fit, _ = fitted
     true_u = np.stack([optimo.population.to_natural(v[2].vector()) for v in users.values()])
     se = np.array(fit.population.summary["mean_se"])
     # the drift and intervention weights, which every user's data inform
@@ -98,12 +100,11 @@ def test_population_centre_lies_among_the_users(fitted):
         assert gap < 4 * se[j] + 0.5 * true_u[:, j].std(), optimo.PERSONAL[j]
 
 
+@pytest.mark.parametrize("fitted", ["model"], indirect=True)
 def test_a_new_user_starts_better_from_a_population(fitted):
     # two sessions of a new supervisor, personalised against the cohort's population or
     # without one, predicting the eight sessions that follow
-    source, _, fit, _ = fitted
-    if source != "model":
-        pytest.skip("one population is enough")
+    _, _, fit, _ = fitted
     new = datasets.sample_cohort(USERS + 6, seed=41)[USERS:]
     with_pop, without = [], []
     for user in new:
