@@ -104,8 +104,8 @@ class _Picture:
 def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: int = 1, *,
                population: Population | str = "default", window_s: float | None = None,
                sigma_t: float | str | None = None, sigma_f: float | str | None = None,
-               bins: int = 300,
-               coarse_bins: int | None = 60, max_rounds: int = 10, tol: float = 0.05,
+               bins: int = 300, coarse_bins: int | None = 60, max_rounds: int = 10,
+               tol: float = 0.05,
                pooled: bool = True, prior=None, progress: bool = False) -> CohortFit:
     """Learn a population from a cohort and personalise every user under it (empirical Bayes).
 
@@ -123,7 +123,8 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
         every value.
     population : Population or "default"
         The hyperprior and starting point: the default population for the window, or another
-        population (e.g. from an earlier study), which then counts as one pseudo-user.
+        population (e.g. from an earlier study). The population mean has the hyperprior's
+        distribution, and each log spread a unit Gaussian around the hyperprior's.
     window_s, sigma_t, sigma_f :
         As in :func:`optimo.fit`. A fixed noise scale is shared by the cohort; one given as
         ``"fit"`` is estimated per user, and its distribution learned, like Θ's parameters.
@@ -187,8 +188,7 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
             alone = {u: m for u, m in zip(users, models)}
         pictures = [p for _, p in out]
         if predicted is not None:
-            moved = max(_mahalanobis(p.u, q, pic.curv, pop) for p, q, pic in
-                        zip(pictures, predicted, pictures))
+            moved = max(_mahalanobis(p.u, q, p.curv, pop) for p, q in zip(pictures, predicted))
         else:
             moved = math.inf
         new, predicted = _empirical_bayes(pictures, pop, hyper)
