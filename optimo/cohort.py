@@ -322,7 +322,7 @@ def _empirical_bayes(pictures: list[_Picture], pop: Population, hyper: Populatio
     def posterior(mu, log_tau):
         prec = np.exp(-2.0 * log_tau)
         a = curv + prec[None, :, None] * np.eye(size)[None]
-        cov = np.linalg.inv(a)
+        cov = _inverse(a, prec.min())
         b = cu + g + prec * mu
         m = np.einsum("nij,nj->ni", cov, b)
         return prec, a, cov, b, m
@@ -354,6 +354,17 @@ def _empirical_bayes(pictures: list[_Picture], pop: Population, hyper: Populatio
     return new, list(means)
 
 
+def _inverse(a: np.ndarray, floor) -> np.ndarray:
+    """Inverse of symmetric matrices (..., n, n) known to have no eigenvalue below ``floor``
+    (a curvature plus a prior precision: the precision's smallest entry), by eigendecomposition
+    with the eigenvalues kept above it. Curvatures can span fifteen decades (a sharply
+    determined weight next to one the data ignore), where rounding in a plain inverse gives
+    negative variances."""
+    vals, vecs = np.linalg.eigh(0.5 * (a + np.swapaxes(a, -1, -2)))
+    vals = np.maximum(vals, np.asarray(floor)[..., None])
+    return (vecs / vals[..., None, :]) @ np.swapaxes(vecs, -1, -2)
+
+
 def _mean_se(pictures: list[_Picture], pop: Population, hyper: Population) -> np.ndarray:
     """Standard error of the population mean per natural coordinate.
 
@@ -366,15 +377,16 @@ def _mean_se(pictures: list[_Picture], pop: Population, hyper: Population) -> np
     prec = np.diag(1.0 / pop.sd[:size] ** 2)
     info = np.diag(1.0 / hyper.sd[:size] ** 2)
     for p in pictures:
-        info += prec - prec @ np.linalg.inv(p.curv + prec) @ prec
-    return np.sqrt(np.diag(np.linalg.inv(0.5 * (info + info.T))))
+        info += prec - prec @ _inverse(p.curv + prec, prec.diagonal().min()) @ prec
+    return np.sqrt(np.diag(_inverse(info, 1.0 / hyper.sd[:size].max() ** 2)))
 
 
 def _mahalanobis(u: np.ndarray, predicted: np.ndarray, curv: np.ndarray,
                  pop: Population) -> float:
     """Largest distance between a re-fitted and a predicted optimum, per coordinate, in units
     of the posterior standard deviation under ``pop``."""
-    cov = np.linalg.inv(curv + np.diag(1.0 / pop.sd[:u.size] ** 2))
+    prec = 1.0 / pop.sd[:u.size] ** 2
+    cov = _inverse(curv + np.diag(prec), prec.min())
     return float(np.max(np.abs(u - predicted) / np.sqrt(np.diag(cov))))
 
 

@@ -129,3 +129,22 @@ def test_standard_error_of_the_population_mean_in_closed_form():
     narrow = _mean_se([_Picture(np.zeros(N), np.zeros(N), np.diag([5.0] * 2 + [0] * 8), 0.0)]
                       * 7, pop, hyper)
     assert wide[0] > 1.5 * narrow[0]
+
+
+def test_posterior_covariances_stay_positive_when_curvatures_span_many_decades():
+    # a weight the data pin down (curvature 1e17) beside ones they ignore: a plain inverse
+    # fails or returns non-positive variances; every variance must lie in (0, 1 / precision]
+    from optimo.cohort import _inverse
+
+    rng = np.random.default_rng(1)
+    failures = 0
+    for _ in range(100):
+        v = rng.normal(size=(N, 3))
+        a = (v * [1e17, 1e9, 1.0]) @ v.T + np.diag(np.full(N, 1e-2))
+        try:
+            failures += bool((np.diag(np.linalg.inv(a)) <= 0).any())
+        except np.linalg.LinAlgError:
+            failures += 1
+        var = np.diag(_inverse(a, 1e-2))
+        assert np.all(var > 0) and np.all(var <= 100 * (1 + 1e-9))
+    assert failures > 0          # the case is a real one for the plain inverse
