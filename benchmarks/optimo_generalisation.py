@@ -85,7 +85,7 @@ def run_cohort(source, n, seed, variants, jobs) -> pd.DataFrame:
     users = cohort(source, n, seed)
     began = time.perf_counter()
     fits = Parallel(n_jobs=jobs)(delayed(personal)(tr, variants, 0) for tr, _, _ in
-                                 users.values())
+                                 users.values()) if variants else [{} for _ in users]
     t_personal = time.perf_counter() - began
     began = time.perf_counter()
     cf = optimo.fit_cohort({u: v[0] for u, v in users.items()}, jobs=jobs)
@@ -130,12 +130,14 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--sources", default="model,independent,reputation")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--personal", default="ml,default",
+                    help="the per-user fits to run besides the cohort (comma-separated; '' none)")
     ap.add_argument("--hard", action="store_true")
     ap.add_argument("--average", action="store_true")
     ap.add_argument("--recovery", type=int, default=0)
     ap.add_argument("--csv", help="also write every row to this CSV file")
     args = ap.parse_args()
-    variants = ["ml", "default"] + (["hard"] if args.hard else []) + (
+    variants = [v for v in args.personal.split(",") if v] + (["hard"] if args.hard else []) + (
         ["average"] if args.average else [])
     frames = [run_cohort(src, args.users, seed, variants, args.jobs)
               for src in args.sources.split(",") for seed in args.seeds]

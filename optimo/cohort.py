@@ -13,16 +13,19 @@ and personalises every user under the result. The algorithm is EM over the users
    climb from where the previous round's analysis predicted the user's optimum.
 2. **Quadratic picture.** At each user's optimum the log-likelihood is replaced by its second-
    order expansion (the gradient from the exact forward-backward pass, the Hessian by central
-   differences of it, in one batched evaluation). Directions of negative curvature, where the data
-   say nothing locally, are flattened to zero curvature.
+   differences of it, in one batched evaluation). Directions where the log-likelihood is flat or
+   bends upwards, where the data say nothing locally, carry neither curvature nor slope (a
+   quadratic would extrapolate the slope without end there).
 3. **Empirical Bayes on the pictures.** With Gaussian pictures the marginal likelihood of
    (mu, tau) -- each user's likelihood integrated over the population -- is a closed form, and
    it is maximised directly (its gradient holds the users' posterior means and variances, the
    variance term being what keeps tau from collapsing onto the spread of point estimates). A
    weak hyperprior from the default population keeps mu and tau defined for small cohorts and
    for parameters no user's data inform (e.g. critiques in a data set without them).
-4. Back to 1 with the new population, until the users' re-fitted optima agree with the
-   predicted ones and the population no longer moves (usually two or three rounds).
+4. Back to 1 with the new population, until neither the users' optima nor the population
+   move (usually three to six rounds). A
+   coordinate of the population mean that turns back between rounds takes half steps from then
+   on, so that an update the local pictures overshoot settles instead of swinging.
 
 Each user's model is the last round's fit; ``CohortFit.pooled`` is one Θ fitted to all users
 together under the hyperprior (one climb from the population centre). Users are independent
@@ -133,8 +136,8 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
     max_rounds : int
         Cap on rounds of personalisation and empirical-Bayes updates.
     tol : float
-        The rounds stop when every user's re-fitted optimum lies within ``tol`` posterior standard
-        deviations of the predicted one and the population mean moved by less than ``tol``
+        The rounds stop when every user's optimum moved by less than ``tol`` posterior standard
+        deviations since the round before, and the population mean by less than ``tol``
         population standard deviations.
     pooled : bool
         Also fit one Θ to all users together (``CohortFit.pooled``; None when False).
@@ -170,6 +173,8 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
     models: list[OPTIMo] = []
     pictures: list[_Picture] = []
     predicted: list[np.ndarray] | None = None
+    previous: list[_Picture] = []
+    step = last = None
     rounds = 0
     for rounds in range(1, max_rounds + 1):  # noqa: B007 (reported after the loop)
         round_began = time.perf_counter()
@@ -187,18 +192,25 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
         if predicted is None:
             alone = {u: m for u, m in zip(users, models)}
         pictures = [p for _, p in out]
-        if predicted is not None:
-            moved = max(_mahalanobis(p.u, q, p.curv, pop) for p, q in zip(pictures, predicted))
+        if previous:
+            moved = max(_mahalanobis(p.u, q.u, p.curv, pop) for p, q in zip(pictures, previous))
         else:
             moved = math.inf
-        new, predicted = _empirical_bayes(pictures, pop, hyper)
+        previous = pictures
         size = pictures[0].u.size
-        shift = float(np.max(np.abs(new.mean[:size] - pop.mean[:size]) / pop.sd[:size]))
-        history.append({"round": rounds, "refit_vs_predicted": moved, "mean_shift": shift,
+        if step is None:
+            step, last = np.ones(size), np.zeros(size)
+        new, predicted = _empirical_bayes(pictures, pop, hyper, step)
+        moves = (new.mean[:size] - pop.mean[:size]) / pop.sd[:size]
+        shift = float(np.max(np.abs(moves)))
+        # a coordinate whose mean turned back takes half steps from now on
+        step = np.where(moves * last < 0, 0.5 * step, step)
+        last = moves
+        history.append({"round": rounds, "users_moved": moved, "mean_shift": shift,
                         "loglik": float(sum(p.loglik for p in pictures)),
                         "seconds": time.perf_counter() - round_began})
-        log.info("cohort round %d: re-fits within %.3g posterior sd of the prediction, "
-                 "population mean moved %.3g sd", rounds, moved, shift)
+        log.info("cohort round %d: users moved up to %.3g posterior sd, population mean "
+                 "%.3g sd", rounds, moved, shift)
         converged = moved < tol and shift < tol
         pop = new
         if converged:
@@ -208,7 +220,7 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
     sigma_f = float(centre[11]) if fit_noise[1] else start_f
     pop = Population(pop.mean, pop.sd, window_s, sigma_t, sigma_f, len(users), "cohort", {
         "mean_se": _mean_se(pictures, pop, hyper).tolist(),
-        "rounds": rounds, "converged": bool(history[-1]["refit_vs_predicted"] < tol
+        "rounds": rounds, "converged": bool(history[-1]["users_moved"] < tol
                                             and history[-1]["mean_shift"] < tol),
         "history": history,
     })
@@ -286,13 +298,18 @@ def _picture(objective: Objective, u: np.ndarray) -> _Picture:
     hess = (g[1:n + 1] - g[n + 1:]) / np.where(width > 0, width, 1.0)[:, None]
     hess = np.where(np.isfinite(hess), hess, 0.0)
     hess = 0.5 * (hess + hess.T)
+    # Where the log-likelihood is flat or bends upwards, a quadratic would extrapolate its
+    # slope without end; the picture says there what is known locally -- nothing -- and keeps
+    # curvature and slope in the directions the data inform.
     vals, vecs = np.linalg.eigh(-hess)
-    curv = (vecs * np.maximum(vals, 0.0)) @ vecs.T
-    return _Picture(u=u.copy(), grad=np.where(np.isfinite(g[0]), g[0], 0.0), curv=curv,
-                    loglik=float(ll[0]))
+    keep = vecs[:, vals > 1e-9 * max(1.0, float(vals.max()))]
+    curv = (keep * vals[vals > 1e-9 * max(1.0, float(vals.max()))]) @ keep.T
+    slope = np.where(np.isfinite(g[0]), g[0], 0.0)
+    return _Picture(u=u.copy(), grad=keep @ (keep.T @ slope), curv=curv, loglik=float(ll[0]))
 
 
-def _empirical_bayes(pictures: list[_Picture], pop: Population, hyper: Population):
+def _empirical_bayes(pictures: list[_Picture], pop: Population, hyper: Population,
+                     step: np.ndarray | None = None):
     """The population that maximises the users' Laplace marginal likelihood under the
     hyperprior, and each user's predicted optimum (posterior mean) under it.
 
@@ -308,6 +325,10 @@ def _empirical_bayes(pictures: list[_Picture], pop: Population, hyper: Populatio
     hyperprior is the default population's: mu_k ~ N(mean_k, sd_k^2) and
     log tau_k ~ N(log sd_k, 1), so a parameter no user's data inform stays where the
     hyperprior puts it. The sum is maximised over (mu, log tau) with L-BFGS-B.
+
+    ``step`` (per coordinate, in (0, 1]) moves (mu, log tau) only that fraction of the way from
+    the current population to the maximiser: the pictures are local, and a coordinate whose
+    update overshoots would otherwise swing back and forth between rounds.
     """
     from scipy import optimize
 
@@ -347,7 +368,13 @@ def _empirical_bayes(pictures: list[_Picture], pop: Population, hyper: Populatio
     res = optimize.minimize(objective, x0, jac=True, method="L-BFGS-B", bounds=bounds,
                             options={"maxiter": 2000, "ftol": 1e-14, "gtol": 1e-9})
     mu, log_tau = res.x[:size], res.x[size:]
-    means = np.clip(posterior(mu, log_tau)[4], lo, hi)
+    if step is not None:
+        mu = x0[:size] + step * (mu - x0[:size])
+        log_tau = x0[size:] + step * (log_tau - x0[size:])
+    # the pictures are local: a predicted optimum more than three population spreads from
+    # where a user was fitted is taken that far only, and the next round refreshes the picture
+    reach = 3.0 * np.exp(log_tau)
+    means = np.clip(np.clip(posterior(mu, log_tau)[4], u - reach, u + reach), lo, hi)
     mean, sd = pop.mean.copy(), pop.sd.copy()
     mean[:size], sd[:size] = mu, np.exp(log_tau)
     new = Population(mean, sd, pop.window_s, pop.sigma_t, pop.sigma_f, n, "cohort")
@@ -381,13 +408,13 @@ def _mean_se(pictures: list[_Picture], pop: Population, hyper: Population) -> np
     return np.sqrt(np.diag(_inverse(info, 1.0 / hyper.sd[:size].max() ** 2)))
 
 
-def _mahalanobis(u: np.ndarray, predicted: np.ndarray, curv: np.ndarray,
+def _mahalanobis(u: np.ndarray, before: np.ndarray, curv: np.ndarray,
                  pop: Population) -> float:
-    """Largest distance between a re-fitted and a predicted optimum, per coordinate, in units
+    """Largest distance between a user's optimum and the one before, per coordinate, in units
     of the posterior standard deviation under ``pop``."""
     prec = 1.0 / pop.sd[:u.size] ** 2
     cov = _inverse(curv + np.diag(prec), prec.min())
-    return float(np.max(np.abs(u - predicted) / np.sqrt(np.diag(cov))))
+    return float(np.max(np.abs(u - before) / np.sqrt(np.diag(cov))))
 
 
 __all__ = ["CohortFit", "NAMES", "fit_cohort"]
