@@ -25,7 +25,11 @@ and personalises every user under the result. The algorithm is EM over the users
 4. Back to 1 with the new population, until neither the users' optima nor the population
    move (usually three to six rounds). A
    coordinate of the population mean that turns back between rounds takes half steps from then
-   on, so that an update the local pictures overshoot settles instead of swinging.
+   on, so that an update the local pictures overshoot settles instead of swinging. (Longer
+   steps for coordinates that keep going one way, as in Rprop, made cohorts diverge.) A weakly
+   informed parameter -- on a 20-user cohort, the misclick rate -- can still be sliding by a
+   tenth of a spread per round when ``max_rounds`` is reached; the summary then says
+   ``converged: False`` and a warning is logged.
 
 Each user's model is the last round's fit; ``CohortFit.pooled`` is one Θ fitted to all users
 together under the hyperprior (one climb from the population centre). Users are independent
