@@ -55,9 +55,11 @@ def test_mixture_online_equals_its_batch_filter(ev):
     assert live.loglik == pytest.approx(batch.loglik, abs=1e-8)
 
 
-def test_picture_curvature_matches_second_differences_of_the_exact_likelihood(ev):
-    # the Laplace picture (gradient differenced centrally, in one batched pass) against
-    # second differences of the exact backend's log-likelihood
+def test_picture_is_the_concave_part_of_the_exact_likelihood(ev):
+    # the Laplace picture (gradient differenced centrally, in one batched pass) against a full
+    # Hessian from second differences of the exact backend's log-likelihood: the picture keeps
+    # the directions in which the likelihood bends down, with their curvature and slope, and
+    # says nothing (zero slope, zero curvature) where it is flat or bends upwards
     bins = 100
     objective = Objective([ev], bins, 0.005, 0.1, None, None, {})
     u = population.to_natural(MODERATE.vector())
@@ -67,17 +69,25 @@ def test_picture_curvature_matches_second_differences_of_the_exact_likelihood(ev
         params = MODERATE.with_vector(population.from_natural(x))
         return optimo.OPTIMo(params, optimo.HistogramBackend(bins)).filter(ev).loglik
 
-    h = 1e-3
-    for j in (0, 1, 4, 5, 8, 9):
-        e = np.zeros(u.size)
-        e[j] = h
-        second = (loglik(u + e) - 2 * loglik(u) + loglik(u - e)) / h**2
-        first = (loglik(u + e) - loglik(u - e)) / (2 * h)
-        assert pic.grad[j] == pytest.approx(first, rel=1e-4, abs=1e-6), j
-        # curvature is minus the Hessian, made positive semi-definite: diagonal entries can only
-        # grow where the Hessian had positive eigenvalues, so compare where it is concave
-        if second < 0:
-            assert pic.curv[j, j] >= -second * (1 - 1e-3) - 1e-6, j
+    n, h = u.size, 1e-3
+    eye = np.eye(n) * h
+    first = np.array([(loglik(u + eye[j]) - loglik(u - eye[j])) / (2 * h) for j in range(n)])
+    hess = np.empty((n, n))
+    for j in range(n):
+        for k in range(j, n):
+            hess[j, k] = hess[k, j] = (loglik(u + eye[j] + eye[k]) - loglik(u + eye[j] - eye[k])
+                                       - loglik(u - eye[j] + eye[k])
+                                       + loglik(u - eye[j] - eye[k])) / (4 * h * h)
+    vals, vecs = np.linalg.eigh(-hess)
+    informed = vals > 1e-6 * vals.max()
+    assert informed.any() and not informed.all()     # the case has both kinds of direction
+    keep = vecs[:, informed]
+    scale = np.abs(vals).max()
+    np.testing.assert_allclose(pic.curv, (keep * vals[informed]) @ keep.T, atol=1e-3 * scale)
+    np.testing.assert_allclose(pic.grad, keep @ (keep.T @ first),
+                               atol=1e-3 * np.abs(first).max())
+    # and the curvature is positive semi-definite
+    assert np.linalg.eigvalsh(pic.curv).min() > -1e-9 * scale
 
 
 def test_laplace_draws_are_antithetic_around_the_fit(ev):

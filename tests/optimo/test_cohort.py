@@ -36,10 +36,16 @@ def test_empirical_bayes_maximises_the_gaussian_marginal_likelihood():
                                  options={"xatol": 1e-8, "fatol": 1e-10}).x
         assert pop.mean[k] == pytest.approx(best[0], abs=1e-4)
         assert pop.sd[k] == pytest.approx(np.exp(best[1]), rel=1e-4)
-    # each user's predicted optimum is the Gaussian posterior mean
-    prec = c[0] + 1 / pop.sd[:N] ** 2
-    np.testing.assert_allclose(predicted[0], (c[0] * y[0] + pop.mean[:N] / pop.sd[:N] ** 2)
-                               / prec, rtol=1e-6, atol=1e-9)
+    # each user's predicted optimum is the Gaussian posterior mean, taken at most three
+    # population spreads from where the user's picture was drawn (pictures are local), and
+    # inside the natural bounds
+    posterior = (c * y + pop.mean[:N] / pop.sd[:N] ** 2) / (c + 1 / pop.sd[:N] ** 2)
+    reach = 3 * pop.sd[:N]
+    lo, hi = natural.natural_bounds(N)
+    want = np.clip(np.clip(posterior, y - reach, y + reach), lo, hi)
+    np.testing.assert_allclose(np.stack(predicted), want, rtol=1e-6, atol=1e-9)
+    capped = np.abs(posterior - y) > reach
+    assert 0 < capped.sum() < 0.05 * capped.size     # the cap binds, and only rarely
 
 
 def test_the_hyperprior_keeps_uninformed_parameters_where_it_puts_them():
