@@ -30,7 +30,7 @@ none; a comparison then reports the model as not applicable instead of failing.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -103,11 +103,15 @@ class Forecast:
     scaled : bool
         False when ``point`` is on an arbitrary scale (AUTC): only its correlation with the
         reports means something, and no error is computed.
+    scores : dict
+        Model-specific scores of the test sessions beyond the feedback forecasts (OPTIMo's
+        intervention and critique accuracies, say); reported beside the common ones.
     """
 
     point: np.ndarray
     probs: np.ndarray | None = None
     scaled: bool = True
+    scores: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         point = np.asarray(self.point, dtype=float).reshape(-1)
