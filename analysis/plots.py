@@ -403,3 +403,83 @@ def _padded(lo: float, hi: float, linthresh: float | None) -> tuple[float, float
         return math.copysign(linthresh * (10 ** abs(u) - 1), u)
 
     return back(a - pad), back(b + pad)
+
+
+def plot_forecasts(comparison, path: str | Path | None = None, *, users=None, models=None,
+                   max_users: int = 4, max_models: int = 4):
+    """Reported trust against the forecasts of a few models, one panel per user (test reports).
+
+    Parameters
+    ----------
+    comparison : analysis.compare.Comparison
+        What :func:`analysis.compare_models` returned.
+    path : str or Path, optional
+        Save the figure here (the suffix picks the format).
+    users, models : sequences, optional
+        Which to draw: by default the ``max_users`` users with the most test reports and the
+        ``max_models`` models with the lowest mean RMSE_f (unscaled models are never drawn,
+        as their numbers are not trust values), plus persistence when it was compared.
+        The best of the drawn probabilistic models also shows its central 80 % predictive
+        interval as a band.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    plt = _pyplot(path is not None)
+    table = comparison.table()
+    ranked = pd.to_numeric(table["rmse_mean"], errors="coerce").dropna().sort_values()
+    if models is None:
+        models = list(ranked.index[:max_models])
+        if "persistence" in ranked.index and "persistence" not in models:
+            models.append("persistence")
+    if not models:
+        raise ValueError("no scaled model to draw")
+    if users is None:
+        counts = comparison.scores.groupby("user", sort=False)["n_f"].max()
+        users = list(counts.sort_values(ascending=False, kind="stable").index[:max_users])
+    band_model = next((m for m in models
+                       if comparison.forecasts[(m, users[0])][1].probs is not None), None)
+    cols = min(2, len(users))
+    rows = math.ceil(len(users) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(6.0 * cols, 3.2 * rows), squeeze=False,
+                             sharey=True)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colour = {name: "0.45" if name == "persistence" else colours[j % len(colours)]
+              for j, name in enumerate(models)}
+    from matplotlib.ticker import MaxNLocator
+
+    for ax, user in zip(axes.flat, users):
+        observed = comparison.forecasts[(models[0], user)][0]
+        x = np.arange(1, observed.size + 1)
+        if band_model is not None:
+            probs = comparison.forecasts[(band_model, user)][1].probs
+            cdf = np.cumsum(probs, axis=1)
+            grid = (np.arange(probs.shape[1]) + 0.5) / probs.shape[1]
+            lo = grid[np.argmax(cdf >= 0.1, axis=1)]
+            hi = grid[np.argmax(cdf >= 0.9, axis=1)]
+            ax.fill_between(x, lo, hi, color=colour[band_model], alpha=0.15, linewidth=0,
+                            label=f"{band_model}: 80% interval")
+        for name in models:
+            point = comparison.forecasts[(name, user)][1].point
+            ax.plot(x, point, marker=".", linewidth=1.3, label=name, color=colour[name],
+                    linestyle="--" if name == "persistence" else "-")
+        ax.plot(x, observed, "o", color="black", markersize=5, label="reported trust")
+        ax.set_title(f"user {user}", fontsize=10)
+        ax.set_xlabel("test report")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("trust")
+    for ax in list(axes.flat)[len(users):]:
+        ax.set_visible(False)
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 4), fontsize=8,
+               frameon=False)
+    fig.suptitle("Reported trust and forecasts on the test sessions", fontsize=11)
+    fig.tight_layout(rect=(0, 0.1 if len(labels) > 4 else 0.06, 1, 0.97))
+    if path is not None:
+        fig.savefig(path, dpi=130)
+        plt.close(fig)
+    return fig

@@ -1,0 +1,169 @@
+"""The comparison protocol of Table 5-2: splits, scores against independent computations,
+OPTIMo variants against direct calls of optimo, and the Table 5-2 summary and ranking."""
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import stats
+
+import datasets
+import optimo
+from analysis import compare_models
+from analysis.baselines import GRID, Forecast, NotApplicable
+from analysis.baselines.optimo_models import OPTIMoFits, OPTIMoModel, report_windows
+from analysis.compare import evidence_frames, score, split_frames
+from analysis.stats import friedman, nemenyi
+
+
+@pytest.fixture(scope="module")
+def cohort():
+    users = datasets.sample_cohort(3, seed=5, sessions=7, session_s=30.0)
+    return pd.concat([u.frames for u in users], ignore_index=True)
+
+
+def test_split_takes_sessions_in_log_order_and_says_who_is_skipped(cohort):
+    # a fourth user with too few sessions, and a fifth whose test sessions hold no report
+    short = cohort[(cohort["user"] == "u00") & cohort["session"].isin([0, 1])].assign(user="s")
+    silent = cohort[cohort["user"] == "u01"].assign(user="q")
+    silent.loc[silent["session"] >= 5, "feedback"] = np.nan
+    splits, skipped = split_frames(pd.concat([cohort, short, silent], ignore_index=True), 5)
+    assert [s.user for s in splits] == ["u00", "u01", "u02"]
+    assert set(skipped) == {"s", "q"} and "no trust report" in skipped["q"]
+    s = splits[0]
+    assert s.sessions("train") == [0, 1, 2, 3, 4] and s.sessions("test") == [5, 6]
+    assert len(s.train) + len(s.test) == int((cohort["user"] == "u00").sum())
+    assert s.targets["feedback"].notna().all() and len(s.targets) > 0
+    with pytest.raises(ValueError, match="train_sessions"):
+        split_frames(cohort, 0)
+
+
+def _crps_by_integral(probs, f):
+    # CRPS = integral over y of (F(y) - 1[y >= f])^2, F the step CDF of the grid distribution;
+    # exact on the merged breakpoints, independent of the E|X - f| - E|X - X'|/2 form
+    points = np.sort(np.concatenate([GRID, [f, 0.0, 1.0]]))
+    total = 0.0
+    for a, b in zip(points[:-1], points[1:]):
+        mid = 0.5 * (a + b)
+        cdf = probs[GRID <= mid].sum()
+        total += (b - a) * (cdf - (mid >= f)) ** 2
+    return total
+
+
+def test_scores_against_independent_computations():
+    rng = np.random.default_rng(0)
+    f = rng.uniform(0, 1, 7)
+    probs = rng.dirichlet(np.ones(GRID.size) * 0.3, size=7)
+    point = rng.uniform(0, 1, 7)
+    out = score(f, Forecast(point, probs))
+    assert out["rmse_f"] == pytest.approx(np.sqrt(np.mean((point - f) ** 2)), rel=1e-12)
+    assert out["rho"] == pytest.approx(np.corrcoef(point, f)[0, 1], rel=1e-12)
+    t = out["rho"] * np.sqrt(5 / (1 - out["rho"] ** 2))
+    assert out["rho_pvalue"] == pytest.approx(2 * stats.t.sf(abs(t), 5), rel=1e-9)
+    want = np.mean([_crps_by_integral(probs[j], f[j]) for j in range(7)])
+    assert out["crps_f"] == pytest.approx(want, rel=1e-9)
+    dens = [probs[j, int(f[j] * 100)] * 100 for j in range(7)]
+    assert out["logloss_f"] == pytest.approx(-np.mean(np.log(dens)), rel=1e-12)
+    assert out["n_f"] == 7
+    # an unscaled forecast gets a correlation only; a point forecast no proper scores
+    unscaled = score(f, Forecast(point * 40 - 3, scaled=False))
+    assert unscaled["rmse_f"] is None and unscaled["rho"] == pytest.approx(out["rho"])
+    assert score(f, Forecast(point))["crps_f"] is None
+    # a report the forecast calls impossible has infinite log-loss, not a NaN
+    sure = np.zeros((1, GRID.size))
+    sure[0, 0] = 1.0
+    assert score(np.array([0.5]), Forecast([0.005], sure))["logloss_f"] == np.inf
+    with pytest.raises(ValueError, match="forecasts for"):
+        score(f[:3], Forecast(point))
+
+
+def test_reports_map_to_the_windows_that_hold_them(cohort):
+    frames = cohort[cohort["user"] == "u01"]
+    for w in (3.0, 7.5, 31.0):
+        ev = optimo.windows(frames, w)
+        index = report_windows(frames, ev, w)
+        reported = frames["feedback"].dropna().to_numpy()
+        # windows keep the last report they hold; each window here holds at most one
+        np.testing.assert_array_equal(ev.f[index], reported)
+        assert np.isnan(np.delete(ev.f, index)).all()
+
+
+def test_optimo_variants_forecast_what_optimo_predicts(cohort):
+    splits, _ = split_frames(cohort, 5)
+    fits = OPTIMoFits("fine", restarts=2, seed=1)
+    alone, pooled = OPTIMoModel("alone", fits=fits), OPTIMoModel("pooled", fits=fits)
+    alone.fit(splits)
+    pooled.fit(splits)
+    train = {s.user: optimo.windows(s.train, 3.0) for s in splits}
+    direct_pooled = optimo.fit(list(train.values()), restarts=2, seed=1, window_s=3.0)
+    np.testing.assert_allclose(pooled.model("u00").params.vector(),
+                               direct_pooled.params.vector(), rtol=0, atol=0)
+    for s in splits:
+        test_ev = optimo.windows(s.test, 3.0)
+        want = optimo.evaluate(alone.model(s.user), train[s.user], test_ev).pred_f
+        got = alone.predict(s)
+        seen = np.flatnonzero(~np.isnan(test_ev.f))
+        np.testing.assert_allclose(got.point, want.mle[seen], atol=0)
+        np.testing.assert_allclose(got.probs, want.probs[seen], atol=0)
+        assert 0 <= got.scores["acc_i"] <= 1
+    # the cohort's first round is the users alone: the same fits with or without a cohort
+    cohort_fit = optimo.fit_cohort(train, restarts=2, seed=1, max_rounds=1, pooled=False)
+    for s in splits:
+        np.testing.assert_array_equal(cohort_fit.alone[s.user].params.vector(),
+                                      alone.model(s.user).params.vector())
+
+
+class _Constant:
+    """A test model: a constant forecast, or NotApplicable."""
+
+    def __init__(self, name, value=None):
+        self.name, self.value = name, value
+
+    def fit(self, splits):
+        if self.value is None:
+            raise NotApplicable("needs a column the data lacks")
+        return self
+
+    def predict(self, split):
+        n = len(split.targets)
+        return Forecast(np.full(n, self.value) + 0.01 * np.arange(n))
+
+
+def test_table_and_ranking_follow_the_per_user_scores(cohort):
+    models = [_Constant("half", 0.5), _Constant("high", 0.8), _Constant("never"), "persistence"]
+    c = compare_models(cohort, models, train_sessions=5)
+    assert c.models == ["half", "high", "persistence"]
+    assert "never" in c.not_applicable
+    table = c.table()
+    for name in c.models:
+        rows = c.scores[c.scores["model"] == name]
+        rmse = rows["rmse_f"].astype(float)
+        assert table.loc[name, "rmse_mean"] == pytest.approx(rmse.mean())
+        assert table.loc[name, "rmse_std"] == pytest.approx(rmse.std(ddof=1))
+        sig = (rows["rho_pvalue"].astype(float) < 0.10) & (rows["rho"].astype(float) > 0)
+        assert table.loc[name, "rho_sig_fraction"] == pytest.approx(sig.mean())
+    # the reports of every user, and persistence's forecast: the last training report
+    splits, _ = split_frames(cohort, 5)
+    for s in splits:
+        observed, forecast = c.forecasts[("persistence", s.user)]
+        np.testing.assert_array_equal(observed, s.targets["feedback"].to_numpy())
+        assert np.all(forecast.point == s.train["feedback"].dropna().iloc[-1])
+    # the ranking is the statistics module's on the users x models RMSE table
+    wide = c.scores.pivot(index="user", columns="model", values="rmse_f").astype(float)
+    fr, ne = c.ranking()
+    want = friedman(wide[c.models], better="min")
+    assert fr.pvalue == pytest.approx(want.pvalue)
+    assert ne.cd == pytest.approx(nemenyi(want).cd)
+    out = c.to_json()
+    for key in ("rmse_mean", "rmse_std", "rho_sig_fraction", "rho_sig_mean", "per_user"):
+        assert key in out["models"]["half"]
+    assert "| never | not applicable" in c.to_markdown()
+
+
+def test_evidence_compares_like_frames(cohort):
+    ev = {u: optimo.windows(cohort[cohort["user"] == u], 3.0) for u in ("u00", "u02")}
+    frames = evidence_frames(ev)
+    back = optimo.windows(frames[frames["user"] == "u02"], 3.0)
+    for name in ("p", "i", "e", "c", "f"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(ev["u02"], name))
+    c = compare_models(ev, ["persistence"])
+    assert c.users == ["u00", "u02"]
