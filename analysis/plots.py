@@ -418,7 +418,8 @@ def plot_forecasts(comparison, path: str | Path | None = None, *, users=None, mo
     users, models : sequences, optional
         Which to draw: by default the ``max_users`` users with the most test reports and the
         ``max_models`` models with the lowest mean RMSE_f (unscaled models are never drawn,
-        as their numbers are not trust values), plus persistence when it was compared.
+        as their numbers are not trust values), plus the best OPTIMo variant and persistence
+        when they were compared.
         The best of the drawn probabilistic models also shows its central 80 % predictive
         interval as a band.
 
@@ -431,8 +432,10 @@ def plot_forecasts(comparison, path: str | Path | None = None, *, users=None, mo
     ranked = pd.to_numeric(table["rmse_mean"], errors="coerce").dropna().sort_values()
     if models is None:
         models = list(ranked.index[:max_models])
-        if "persistence" in ranked.index and "persistence" not in models:
-            models.append("persistence")
+        best_optimo = next((m for m in ranked.index if str(m).startswith("OPTIMo")), None)
+        for extra in (best_optimo, "persistence"):
+            if extra in ranked.index and extra not in models:
+                models.append(extra)
     if not models:
         raise ValueError("no scaled model to draw")
     if users is None:
