@@ -77,6 +77,45 @@ def output_folder(text: str) -> Path:
     return path
 
 
+def output_file(text: str) -> Path:
+    """A file to write to: missing (its folder is created if missing) or an existing file, which
+    is replaced; never a folder."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a folder; give the path of a file")
+    existing = next(p for p in (path.absolute().parent, *path.absolute().parent.parents)
+                    if p.exists())
+    if not existing.is_dir():
+        raise argparse.ArgumentTypeError(f"{str(existing)!r} is a file, so {text!r} cannot be "
+                                         "written below it")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise argparse.ArgumentTypeError(f"cannot write in {str(existing)!r}")
+    return path
+
+
+def input_path(text: str) -> Path:
+    """An existing, readable file or folder."""
+    path = Path(text)
+    if not path.exists():
+        raise argparse.ArgumentTypeError(f"{text!r} does not exist")
+    if not os.access(path, os.R_OK):
+        raise argparse.ArgumentTypeError(f"{text!r} is not readable")
+    return path
+
+
+def session_range(text: str) -> slice:
+    """``A:B``: sessions by position in log order, with Python slice semantics (``0:5`` the
+    first five, ``5:`` all after them, ``-2:`` the last two; either end may be left out)."""
+    m = re.fullmatch(r"\s*([+-]?\d+)?\s*:\s*([+-]?\d+)?\s*", text)
+    if not m:
+        raise argparse.ArgumentTypeError(f"expected A:B, positions of sessions in log order "
+                                         f"such as 0:5, :5 or 5:, got {text!r}")
+    start, stop = (None if g is None else int(g) for g in m.groups())
+    if start is not None and stop is not None and (start < 0) == (stop < 0) and stop <= start:
+        raise argparse.ArgumentTypeError(f"{text!r} selects no session (B must be after A)")
+    return slice(start, stop)
+
+
 def input_file(text: str) -> Path:
     """An existing, readable file."""
     path = Path(text)
