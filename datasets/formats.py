@@ -1,9 +1,9 @@
 """Reading a study log whatever its format: a frame-log CSV or the hybrid trust-dynamics JSON.
 
 :func:`read_log` is what the ``trustseek`` commands that take DATA call. ``format="auto"`` tells
-the two apart by shape: a folder, or a file whose first non-blank character is ``[`` (a JSON
-list), is the hybrid format of :mod:`datasets.hybrid_vr`; anything else is read as a frame-log
-CSV by :func:`datasets.io.read_frames`. Either reader's errors (a
+the two apart by shape: a folder, a ``.json`` file, or a file whose text starts with ``[`` or
+``{`` (JSON) is the hybrid format of :mod:`datasets.hybrid_vr`; anything else is read as a
+frame-log CSV by :func:`datasets.io.read_frames`. Either reader's errors (a
 :class:`~datasets.schema.SchemaError` naming the column, rows and values) pass through.
 """
 
@@ -30,10 +30,11 @@ def detect_format(path: str | os.PathLike) -> str:
         return "hybrid-trust"
     try:
         with open(path, "rb") as fh:
-            head = fh.read(4096).lstrip()
+            head = fh.read(4096).lstrip(b"\xef\xbb\xbf \t\r\n")
     except OSError:
         return "frames"               # read_frames says what is wrong with the path
-    return "hybrid-trust" if head.startswith(b"[") else "frames"
+    # JSON text (a list, or an object the hybrid reader will say is the wrong shape)
+    return "hybrid-trust" if head[:1] in (b"[", b"{") else "frames"
 
 
 def read_log(path: str | os.PathLike, format: str = "auto") -> pd.DataFrame | HybridTrustData:

@@ -88,14 +88,11 @@ class StudyData:
 
 
 def data_kind(path: Path, fmt: str = "auto") -> str:
-    """:data:`FRAMES` or :data:`HYBRID`: ``fmt`` unless it is ``"auto"``, else by shape."""
-    if fmt != "auto":
-        return fmt
-    if path.is_dir() or path.suffix.lower() == ".json":
-        return HYBRID
-    with open(path, "rb") as fh:
-        head = fh.read(4096).lstrip(b"\xef\xbb\xbf \t\r\n")
-    return HYBRID if head[:1] in (b"[", b"{") else FRAMES
+    """:data:`FRAMES` or :data:`HYBRID`: ``fmt`` unless it is ``"auto"``, else by shape
+    (:func:`datasets.formats.detect_format`)."""
+    from datasets.formats import detect_format
+
+    return fmt if fmt != "auto" else detect_format(path)
 
 
 def optimo_file(path: Path) -> str | None:
