@@ -232,7 +232,8 @@ class Comparison:
         return fr, nemenyi(fr, alpha=alpha)
 
     def to_json(self) -> dict:
-        """Everything as plain JSON types: per model the table's numbers and per-user rows."""
+        """Everything as plain JSON types: per model the table's numbers and per-user rows
+        (None where a score is undefined, the string "inf" where a log-loss is infinite)."""
         table = self.table()
         out = {"alpha": self.alpha, "users": [_plain(u) for u in self.users],
                "not_applicable": self.not_applicable,
@@ -296,6 +297,8 @@ def _plain(v):
     if isinstance(v, (np.integer,)):
         return int(v)
     if isinstance(v, (np.floating, float)):
+        if math.isinf(v):         # an impossible report's log-loss: kept, as JSON allows no inf
+            return "inf" if v > 0 else "-inf"
         return None if math.isnan(v) else float(v)
     if isinstance(v, (np.bool_,)):
         return bool(v)

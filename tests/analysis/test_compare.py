@@ -167,3 +167,28 @@ def test_evidence_compares_like_frames(cohort):
         np.testing.assert_array_equal(getattr(back, name), getattr(ev["u02"], name))
     c = compare_models(ev, ["persistence"])
     assert c.users == ["u00", "u02"]
+
+
+class _Sure:
+    """A test model sure that every report is 0.005: an impossible forecast of anything else."""
+
+    name = "sure"
+
+    def fit(self, splits):
+        return self
+
+    def predict(self, split):
+        n = len(split.targets)
+        probs = np.zeros((n, GRID.size))
+        probs[:, 0] = 1.0
+        return Forecast(np.full(n, 0.005), probs)
+
+
+def test_an_infinite_log_loss_survives_into_json(cohort):
+    import json
+
+    c = compare_models(cohort, [_Sure()])
+    assert np.isinf(c.table().loc["sure", "logloss_mean"])
+    out = json.loads(json.dumps(c.to_json(), allow_nan=False))
+    assert out["models"]["sure"]["logloss_mean"] == "inf"
+    assert {r["logloss_f"] for r in out["models"]["sure"]["per_user"]} == {"inf"}
