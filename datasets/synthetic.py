@@ -23,7 +23,8 @@ Generation of one user, in order:
    model will see them.
 4. **Trust.** t_0 is uniform on [0, 1] (``prior=None``) or the given value; then
    t_k ~ eq 5.1 given t_{k-1} and (p_k, p_{k-1}) with p_0 := p_1 over the concatenated sessions,
-   via :meth:`optimo.cpds.TrustPropagation.sample`.
+   via :meth:`optimo.cpds.TrustPropagation.sample` (or, for parameters with a reversion rate
+   ``w_tr`` other than 0, :meth:`optimo.cpds.RevertingPropagation.sample`).
 5. **Supervisor.** i_k ~ Bernoulli(S(logit)) of eq 5.2; a critique c_k ~ eq 5.3 in each window
    holding a prompt (prompts at U(5, 10) s gaps from the session start; each answered with
    probability ``answer_rate``; when W exceeds the gap only the first prompt of a window is
@@ -55,7 +56,7 @@ import pandas as pd
 from scipy.special import expit
 from scipy.stats import truncnorm
 
-from optimo.cpds import Critique, Intervention, TrustPropagation, propagation_shift
+from optimo.cpds import Critique, Intervention, trust_propagation
 from optimo.evidence import FRAME_COLUMNS, Evidence, windows
 from optimo.params import BOUNDS, Params
 
@@ -424,7 +425,7 @@ def sample_user(params: Params, *, window_s: float = 3.0, sessions: int = 10,
     # (c) latent trust and the supervisor's observations
     trust = np.empty(n_steps + 1)
     trust[0] = rng.uniform() if prior is None else float(prior)
-    propagation = TrustPropagation(propagation_shift(params, ev0.p), params.sigma_t)
+    propagation = trust_propagation(params, ev0.p)    # eq 5.1, with reversion if w_tr != 0
     for k in range(n_steps):
         trust[k + 1] = float(propagation.sample(trust[k], k, rng))
     t_now, t_prev = trust[1:], trust[:-1]

@@ -5,6 +5,9 @@ Each class implements one protocol of :mod:`optimo.dbn` and is bound to one evid
 
 * :class:`TrustPropagation` -- eq 5.1, a Gaussian on t_k with mean
   t_{k-1} + w_tb + w_tp p_k + w_td (p_k - p_{k-1}) and s.d. sigma_t, truncated to [0, 1].
+* :class:`RevertingPropagation` -- not in the thesis: eq 5.1 with mean reversion, the mean
+  (1 - w_tr) t_{k-1} + w_tb + w_tp p_k + w_td (p_k - p_{k-1}); :func:`trust_propagation` picks
+  it when ``w_tr`` is not 0 and eq 5.1 itself otherwise.
 * :class:`Intervention` -- eq 5.2, logistic in (t_k, Δt_k, e_k).
 * :class:`Critique` -- eq 5.3, two shifted sigmoids of Δt_k with a misclick floor b_c; the
   "unchanged" outcome takes the remaining mass.
@@ -17,7 +20,7 @@ factor into 0 * inf.
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import expit
+from scipy.special import expit, ndtr
 
 from .evidence import Evidence
 from .numerics import log1mexp, log_normal_mass, log_sigmoid
@@ -177,6 +180,118 @@ class TrustPropagation:
         return truncnorm.rvs(a, b, loc=mu, scale=self.sigma, random_state=rng)
 
 
+class RevertingPropagation:
+    """Eq 5.1 with mean reversion: t_k ~ N((1 - r) t_{k-1} + shift_k, sigma_t) on [0, 1].
+
+    ``rate`` is r = ``w_tr`` in [0, 1] and ``shift_k`` the drift w_tb + w_tp p_k +
+    w_td (p_k - p_{k-1}) of eq 5.1. Written as t_{k-1} + r (L_k - t_{k-1}) with
+    L_k = shift_k / r, trust moves a fraction r of the way toward a level set by the performance
+    in each window; under steady performance p it settles geometrically at
+    L(p) = (w_tb + w_tp p) / r (truncated to [0, 1]) instead of drifting on by w_tb + w_tp p per
+    window until it piles up at 0 or 1, as the thesis's random walk does.
+
+    **Why this parametrisation.** The level-and-rate form t_{k-1} + kappa (L(p_k) - t_{k-1})
+    with L(p) = a + b p has the same means, but it is singular at kappa = 0 (L is then not
+    identified and the map to the thesis's weights divides by kappa), and its level weights
+    mean something different from the thesis's drift weights. Here the mean is linear in
+    (w_tb, w_tp, w_td, w_tr) together: r = 0 is eq 5.1 exactly and continuously, the drift
+    weights keep their meaning (the mean change of trust from t_{k-1} = 0) and their prior,
+    one parameter is added, and the gradient in r is the gradient in the mean times -t_{k-1}.
+
+    The untruncated bin mass depends on the source bin j through (1 - r) c_j, not on the bin
+    difference alone, so this class has no ``log_bin_kernel``: the histogram backend tabulates
+    it over (source, destination) pairs, and the banded likelihood engine does not take it
+    (see :class:`optimo.fitting.Objective`).
+    """
+
+    def __init__(self, shift: np.ndarray, sigma: float, rate: float) -> None:
+        self.shift = np.asarray(shift, dtype=float)
+        self.sigma = float(sigma)
+        self.rate = float(rate)
+        if not 0.0 <= self.rate <= 1.0:
+            raise ValueError(f"reversion rate w_tr must be in [0, 1], got {rate!r}")
+
+    def inputs(self) -> np.ndarray:
+        return self.shift[:, None]
+
+    def mean(self, t_prev, k) -> np.ndarray:
+        """Untruncated mean (1 - r) t_{k-1} + shift_k."""
+        return (1.0 - self.rate) * np.asarray(t_prev, dtype=float) + self.shift[k]
+
+    def _bounds(self, t_prev, k):
+        mu = self.mean(t_prev, k)
+        return mu, log_normal_mass(-mu / self.sigma, (1.0 - mu) / self.sigma)
+
+    def log_mass(self, lo, hi, t_prev, k):
+        mu, log_z = self._bounds(t_prev, k)
+        return log_normal_mass((lo - mu) / self.sigma, (hi - mu) / self.sigma) - log_z
+
+    def log_bin_mass(self, bins: int, dest: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """log P(t_k in bin dest | t_{k-1} = centre of bin j) on B equal bins of [0, 1].
+
+        ``dest`` is (n, B, w): for each of n steps and each source bin j (axis 1), w
+        destination bins. The same numbers as :meth:`log_mass` at the bins' edges, computed
+        with fewer logarithms (see :func:`_log_bin_masses`).
+        """
+        k = np.asarray(k).reshape(-1)
+        mu = ((1.0 - self.rate) * (np.arange(bins) + 0.5) / bins)[None, :] + self.shift[k][:, None]
+        log_z = log_normal_mass(-mu / self.sigma, (1.0 - mu) / self.sigma)          # (n, B)
+        lo = (dest / bins - mu[:, :, None]) / self.sigma
+        hi = ((dest + 1) / bins - mu[:, :, None]) / self.sigma
+        return _log_bin_masses(lo, hi) - log_z[:, :, None]
+
+    def log_density(self, t, t_prev, k):
+        mu, log_z = self._bounds(t_prev, k)
+        z = (np.asarray(t) - mu) / self.sigma
+        inside = (np.asarray(t) >= 0.0) & (np.asarray(t) <= 1.0)
+        return np.where(inside, -0.5 * z * z - _LOG_SQRT_2PI - np.log(self.sigma) - log_z, -np.inf)
+
+    def window(self, t_prev, k, tail):
+        # as for eq 5.1: truncation only narrows the spread around the clipped mean
+        from scipy.special import ndtri
+
+        mu = self.mean(t_prev, k)
+        half = -ndtri(tail / 2.0) * self.sigma
+        return np.clip(mu, 0.0, 1.0), np.broadcast_to(half, np.shape(mu))
+
+    def sample(self, t_prev, k, rng):
+        from scipy.stats import truncnorm
+
+        mu = self.mean(t_prev, k)
+        a, b = -mu / self.sigma, (1.0 - mu) / self.sigma
+        return truncnorm.rvs(a, b, loc=mu, scale=self.sigma, random_state=rng)
+
+
+def _log_bin_masses(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """log(Phi(hi) - Phi(lo)) for lo <= hi, as :func:`optimo.numerics.log_normal_mass`.
+
+    The interval is mirrored to the lower side (a <= 0 there), where Phi(b) - Phi(a) is a
+    difference of two lower tails that ``ndtr`` keeps to relative precision: the difference
+    loses at most a factor Phi(b) / (Phi(b) - Phi(a)) of it, about 1 / (b - a) for intervals
+    narrower than a standard deviation (30 eps for a bin a thirtieth of sigma_t wide).
+    Where Phi(b) is below 1e-280 the logarithmic form takes over.
+    """
+    flip = lo > 0
+    a = np.where(flip, -hi, lo)
+    b = np.where(flip, -lo, hi)
+    top = ndtr(b)
+    with np.errstate(divide="ignore"):
+        out = np.log(top - ndtr(a))
+    far = ~(top > 1e-280)
+    if far.any():
+        out[far] = log_normal_mass(a[far], b[far])
+    return out
+
+
+def trust_propagation(params: Params, p: np.ndarray, p_prev0: float | None = None):
+    """The transition CPD for performances ``p``: eq 5.1 (:class:`TrustPropagation`) when
+    ``params.w_tr`` is 0, else :class:`RevertingPropagation`."""
+    shift = propagation_shift(params, p, p_prev0)
+    if params.w_tr == 0.0:
+        return TrustPropagation(shift, params.sigma_t)
+    return RevertingPropagation(shift, params.sigma_t, params.w_tr)
+
+
 class Intervention:
     """Eq 5.2: P(i_k = 1 | t_k, t_{k-1}, e_k) = S(w_ib + w_it t_k + w_id Δt_k + w_ie e_k)."""
 
@@ -295,7 +410,7 @@ def build_network(params: Params, ev: Evidence, p_prev0: float | None = None):
     """The OPTIMo network (Fig. 5-1) for evidence ``ev`` under parameters ``params``."""
     from .dbn import Network
 
-    transition = TrustPropagation(propagation_shift(params, ev.p, p_prev0), params.sigma_t)
+    transition = trust_propagation(params, ev.p, p_prev0)
     return Network(transition, (
         Intervention(ev.i, ev.e, params),
         Critique(ev.c, params),

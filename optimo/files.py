@@ -32,13 +32,16 @@ def read_json(path: str | Path, what: str, build: Callable[[dict], Any]) -> Any:
         raise ValueError(f"{path}: not a usable {what} file: {exc}") from None
 
 
-def check_format(data, name: str, version: int) -> None:
-    """ValueError unless ``data`` is a dict of format ``name`` and version ``version``."""
+def check_format(data, name: str, version: int | tuple[int, ...]) -> None:
+    """ValueError unless ``data`` is a dict of format ``name`` and version ``version`` (one
+    of them, for a tuple)."""
     if not isinstance(data, dict) or data.get("format") != name:
         raise ValueError(f"format must be {name!r}")
-    if data.get("version") != version:
+    versions = version if isinstance(version, tuple) else (version,)
+    if data.get("version") not in versions:
+        shown = " or ".join(str(v) for v in versions)
         raise ValueError(f"format version {data.get('version')!r} is not supported "
-                         f"(this package reads version {version})")
+                         f"(this package reads version {shown})")
 
 
 def _jsonable(x):

@@ -20,7 +20,10 @@ from .histogram import HistogramBackend
 from .params import PERSONAL, Params
 
 FORMAT = "optimo-model"
-FORMAT_VERSION = 1
+#: A model with a reversion rate (``w_tr`` != 0) is written as version 2, with ``w_tr`` in
+#: ``theta``; one without is written as before, version 1, which readers of earlier releases
+#: still take. Both are read.
+FORMAT_VERSION = 2
 TARGETS = ("i", "c", "f")
 
 
@@ -93,6 +96,8 @@ class OPTIMo:
 
     def __repr__(self) -> str:
         theta = ", ".join(f"{n}={getattr(self.params, n):.4g}" for n in PERSONAL)
+        if self.params.w_tr != 0.0:
+            theta += f", w_tr={self.params.w_tr:.4g}"
         return f"OPTIMo({theta}; backend={self.backend!r})"
 
     # inference ------------------------------------------------------------------------------
@@ -159,10 +164,13 @@ class OPTIMo:
     # persistence ---------------------------------------------------------------------------
 
     def to_dict(self) -> dict:
+        theta = {n: getattr(self.params, n) for n in PERSONAL}
+        if self.params.w_tr != 0.0:
+            theta["w_tr"] = self.params.w_tr
         return {
             "format": FORMAT,
-            "version": FORMAT_VERSION,
-            "theta": {n: getattr(self.params, n) for n in PERSONAL},
+            "version": FORMAT_VERSION if self.params.w_tr != 0.0 else 1,
+            "theta": theta,
             "sigma_t": self.params.sigma_t,
             "sigma_f": self.params.sigma_f,
             "window_s": self.window_s,
@@ -182,13 +190,15 @@ class OPTIMo:
 
     @classmethod
     def from_dict(cls, data: dict) -> OPTIMo:
-        check_format(data, FORMAT, FORMAT_VERSION)
+        check_format(data, FORMAT, (1, FORMAT_VERSION))
         theta = data["theta"]
         missing = [n for n in PERSONAL if n not in theta]
         if missing:
             raise ValueError(f"theta lacks {missing}")
+        if data["version"] == 1 and "w_tr" in theta:
+            raise ValueError("theta has w_tr, which format version 1 does not")
         params = Params(**{n: theta[n] for n in PERSONAL}, sigma_t=data["sigma_t"],
-                        sigma_f=data["sigma_f"])
+                        sigma_f=data["sigma_f"], w_tr=theta.get("w_tr", 0.0))
         window = data.get("window_s")
         if window is not None and not (isinstance(window, (int, float)) and window > 0):
             raise ValueError(f"window_s must be a positive number or null, got {window!r}")

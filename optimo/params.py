@@ -10,6 +10,12 @@
 ``sigma_t`` (propagation noise) and ``sigma_f`` (feedback noise) are not personalised (§5.3.3);
 their defaults are the thesis's 0.005 and 0.1.
 
+``w_tr`` is not in the thesis: the rate at which trust relaxes toward a performance-dependent
+level (mean reversion, :class:`optimo.cpds.RevertingPropagation`). The mean of eq 5.1 becomes
+(1 - w_tr) t_{k-1} + w_tb + w_tp p_k + w_td (p_k - p_{k-1}). Its default 0 is the thesis's
+transition exactly; like the noise scales it is outside the vector Θ of :data:`PERSONAL` and is
+fitted only when asked (``optimo.fit(..., w_tr="fit")``).
+
 The bounds keep every CPD a valid distribution: ``b_c`` in [0, 1/3] and ``o_c, k_c >= 0`` make
 P(c = 0) >= 0 in eq 5.3. The weight bounds are wide enough for the extreme values of Table 5-1
 (``w_id = -9887``, ``k_c = 1277``).
@@ -37,12 +43,15 @@ BOUNDS: dict[str, tuple[float, float]] = {
     "o_c": (0.0, 1.0),
     "k_c": (0.0, 1e5),
     "b_c": (0.0, 1.0 / 3.0),
+    # reversion rate: 0 is the thesis's random walk with drift, 1 forgets t_{k-1} entirely
+    "w_tr": (0.0, 1.0),
 }
 
 
 @dataclass(frozen=True)
 class Params:
-    """Personalised parameters Θ plus the fixed noise scales ``sigma_t`` and ``sigma_f``.
+    """Personalised parameters Θ, the noise scales ``sigma_t`` and ``sigma_f``, and the trust
+    reversion rate ``w_tr`` (0, the thesis's transition, unless set).
 
     Construction validates every value against :data:`BOUNDS` and raises ``ValueError`` naming
     the parameter at fault.
@@ -60,6 +69,7 @@ class Params:
     b_c: float = 0.0
     sigma_t: float = 0.005
     sigma_f: float = 0.1
+    w_tr: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -18,7 +18,9 @@ from .params import Params
 def _pairwise(params: Params, p_k, p_prev, i_k, e_k, c_k, f_k, bins: int, skip=()):
     centres = (np.arange(bins) + 0.5) / bins
     edges = np.arange(bins + 1) / bins
-    mu = centres + params.w_tb + params.w_tp * p_k + params.w_td * (p_k - p_prev)  # source j
+    # source j; w_tr = 0 is eq 5.1, otherwise trust reverts (optimo.cpds.RevertingPropagation)
+    mu = ((1.0 - params.w_tr) * centres + params.w_tb + params.w_tp * p_k
+          + params.w_td * (p_k - p_prev))
     # masses as differences of the upper tail for means below the middle and of the lower tail
     # above it, so that a mean pushed outside [0, 1] does not cancel to 0 / 0
     low = (mu < 0.5)[:, None]

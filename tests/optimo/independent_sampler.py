@@ -67,9 +67,12 @@ def _log_phi_interval(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------- the CPDs
 
 def transition_mean(params: optimo.Params, t_prev, p, p_prev) -> np.ndarray:
-    """Untruncated mean of t_k (eq 5.1): t_{k-1} + w_tb + w_tp p_k + w_td (p_k - p_{k-1})."""
+    """Untruncated mean of t_k (eq 5.1): t_{k-1} + w_tb + w_tp p_k + w_td (p_k - p_{k-1}),
+    with trust pulled back by w_tr t_{k-1} when the parameters have a reversion rate w_tr (the
+    project's extension; 0 is the thesis)."""
     p = np.asarray(p, dtype=float)
-    return (np.asarray(t_prev, dtype=float) + params.w_tb + params.w_tp * p
+    t_prev = np.asarray(t_prev, dtype=float)
+    return (t_prev - params.w_tr * t_prev + params.w_tb + params.w_tp * p
             + params.w_td * (p - np.asarray(p_prev, dtype=float)))
 
 
