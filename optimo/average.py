@@ -194,7 +194,7 @@ class ModelAverage:
             raise ValueError(f"draws must be an even integer >= 2, got {draws!r}")
         seqs = [ev] if isinstance(ev, Evidence) else list(ev)
         objective = Objective(seqs, bins, model.params.sigma_t, model.params.sigma_f, prior,
-                              model.population, {})
+                              model.population, {}, w_tr=model.params.w_tr)
         u = to_natural(model.params.vector())
         picture = _picture(objective, u)
         if model.population is None:

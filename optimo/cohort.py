@@ -39,6 +39,7 @@ every N.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -49,7 +50,7 @@ import numpy as np
 import pandas as pd
 
 from .evidence import Evidence
-from .fitting import Objective, fit, resolve_population
+from .fitting import Objective, fit, resolve_population, resolve_reversion
 from .model import OPTIMo
 from .params import PERSONAL
 from .population import NAMES, Population, from_natural, natural_bounds
@@ -113,7 +114,8 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
                sigma_t: float | str | None = None, sigma_f: float | str | None = None,
                bins: int = 300, coarse_bins: int | None = 60, max_rounds: int = 10,
                tol: float = 0.05,
-               pooled: bool = True, prior=None, progress: bool = False) -> CohortFit:
+               pooled: bool = True, prior=None, progress: bool = False,
+               w_tr: float | str | None = None) -> CohortFit:
     """Learn a population from a cohort and personalise every user under it (empirical Bayes).
 
     Parameters
@@ -132,9 +134,10 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
         The hyperprior and starting point: the default population for the window, or another
         population (e.g. from an earlier study). The population mean has the hyperprior's
         distribution, and each log spread a unit Gaussian around the hyperprior's.
-    window_s, sigma_t, sigma_f :
-        As in :func:`optimo.fit`. A fixed noise scale is shared by the cohort; one given as
-        ``"fit"`` is estimated per user, and its distribution learned, like Θ's parameters.
+    window_s, sigma_t, sigma_f, w_tr :
+        As in :func:`optimo.fit`. A fixed noise scale or reversion rate is shared by the
+        cohort; one given as ``"fit"`` is estimated per user, and its distribution learned, like
+        Θ's parameters.
     bins, coarse_bins :
         Histogram bins of the fits, as in :func:`optimo.fit`.
     max_rounds : int
@@ -166,13 +169,16 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
     fit_noise = (sigma_t == "fit", sigma_f == "fit")
     hyper, window_s, start_t, start_f = resolve_population(population, window_s, sigma_t,
                                                            sigma_f)
+    fit_reversion, start_r = resolve_reversion(w_tr, hyper)
     began = time.perf_counter()
     users = list(train)
     seqs = [train[u] for u in users]
     seeds = np.random.SeedSequence(seed).spawn(len(users))
     options = dict(window_s=window_s, sigma_t="fit" if fit_noise[0] else start_t,
-                   sigma_f="fit" if fit_noise[1] else start_f, bins=bins, prior=prior)
-    pop = hyper
+                   sigma_f="fit" if fit_noise[1] else start_f, bins=bins, prior=prior,
+                   w_tr="fit" if fit_reversion else start_r)
+    # the rounds' populations carry a fixed reversion rate, so their centres start users there
+    pop = hyper if hyper.w_tr == start_r else dataclasses.replace(hyper, w_tr=start_r)
     history = []
     models: list[OPTIMo] = []
     pictures: list[_Picture] = []
@@ -188,7 +194,7 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
                 kw = dict(restarts=restarts, seed=np.random.default_rng(seeds[j]),
                           coarse_bins=coarse_bins)
             else:   # one climb, at full resolution, from the predicted optimum
-                start = _params(predicted[j], pop)
+                start = _params(predicted[j], pop, options)
                 kw = dict(restarts=0, init=[start], coarse_bins=None)
             tasks.append((ev, pop, {**options, **kw}))
         out = _run(tasks, jobs, progress, f"cohort round {rounds}")
@@ -222,12 +228,13 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
     centre = from_natural(pop.mean)
     sigma_t = float(centre[10]) if fit_noise[0] else start_t
     sigma_f = float(centre[11]) if fit_noise[1] else start_f
+    w_tr = float(centre[12]) if fit_reversion else start_r
     pop = Population(pop.mean, pop.sd, window_s, sigma_t, sigma_f, len(users), "cohort", {
         "mean_se": _mean_se(pictures, pop, hyper).tolist(),
         "rounds": rounds, "converged": bool(history[-1]["users_moved"] < tol
                                             and history[-1]["mean_shift"] < tol),
         "history": history,
-    })
+    }, w_tr)
     # each user's model is the last round's fit; its prior was the population before the last
     # update, which the rounds' stopping rule makes indistinguishable from the final one
     user_models = {u: m for u, m in zip(users, models)}
@@ -242,6 +249,7 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
         "steps": {str(u): len(train[u]) for u in users},
         "window_s": window_s, "sigma_t": sigma_t, "sigma_f": sigma_f,
         "noise_fitted": [n for n, f in zip(("sigma_t", "sigma_f"), fit_noise) if f],
+        "w_tr": w_tr, "w_tr_fitted": fit_reversion,
         "bins": bins, "restarts": restarts, "rounds": rounds,
         "converged": pop.summary["converged"],
         "history": history,
@@ -256,12 +264,15 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
     return CohortFit(pop, user_models, pooled_model, summary, alone)
 
 
-def _params(u: np.ndarray, pop: Population):
-    """Parameters at natural point ``u`` (10 or 12 coordinates; else the population's noise)."""
+def _params(u: np.ndarray, pop: Population, options: dict):
+    """Parameters at natural point ``u`` (10, 12 or 13 coordinates); the noise scales and
+    reversion rate the fits keep fixed are the population's (``options`` says which)."""
     theta = from_natural(u)
     params = pop.centre().with_vector(theta[:_SIZE])
-    if u.size > _SIZE:
-        params = params.replace(sigma_t=float(theta[10]), sigma_f=float(theta[11]))
+    fitted = {name: options.get(name) == "fit" for name in ("sigma_t", "sigma_f", "w_tr")}
+    for j, name in enumerate(("sigma_t", "sigma_f", "w_tr")):
+        if u.size > _SIZE + j and fitted[name]:
+            params = params.replace(**{name: float(theta[_SIZE + j])})
     return params
 
 
@@ -285,7 +296,8 @@ def _personalise(ev: Evidence, pop: Population, options: dict) -> tuple[OPTIMo, 
     model = fit(ev, population=pop, **options)
     fit_noise = (options["sigma_t"] == "fit", options["sigma_f"] == "fit")
     objective = Objective([ev], options["bins"], model.params.sigma_t, model.params.sigma_f,
-                          options.get("prior"), pop, {}, fit_noise)
+                          options.get("prior"), pop, {}, fit_noise,
+                          w_tr=model.params.w_tr, fit_reversion=options.get("w_tr") == "fit")
     return model, _picture(objective, objective.point(model.params))
 
 
@@ -381,7 +393,8 @@ def _empirical_bayes(pictures: list[_Picture], pop: Population, hyper: Populatio
     means = np.clip(np.clip(posterior(mu, log_tau)[4], u - reach, u + reach), lo, hi)
     mean, sd = pop.mean.copy(), pop.sd.copy()
     mean[:size], sd[:size] = mu, np.exp(log_tau)
-    new = Population(mean, sd, pop.window_s, pop.sigma_t, pop.sigma_f, n, "cohort")
+    new = Population(mean, sd, pop.window_s, pop.sigma_t, pop.sigma_f, n, "cohort", {},
+                     pop.w_tr)
     return new, list(means)
 
 

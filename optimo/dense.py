@@ -43,6 +43,15 @@ and random evidence is certified; on evidence that contradicts itself under extr
 (Table 5-1 with feedback noise 0.01) the flushed beliefs moved the likelihood by 0.02 to 390
 nats, and each of those rows was refused.
 
+**Mean reversion.** Rows may carry a thirteenth column, the reversion rate ``w_tr`` of
+:class:`optimo.cpds.RevertingPropagation` (mean (1 - w_tr) t_{k-1} + shift). The bin mass then
+depends on the source bin through (1 - w_tr) c_j and not on the bin difference alone, so with 13
+columns each configuration's transition is built over the whole (source, destination) grid in log
+space (the untruncated mass over its normaliser, no far rows to treat apart), and its gradient is
+contracted with each table's full pair posterior instead of its sums along the bin differences:
+d/d shift and d/d sigma_t entry by entry, and d/d w_tr as d/d shift times -c_j. Rows with 12
+columns take the Toeplitz path above, unchanged.
+
 The loops that are not matrix products run compiled by numba where it is available
 (:mod:`optimo.dense_loops`); the numpy code here is the reference they are tested against.
 
@@ -66,7 +75,7 @@ from scipy.special import logsumexp
 
 from . import dense_loops
 from .beliefs import Belief
-from .cpds import Critique, intervention_logit, mean_shift
+from .cpds import Critique, _log_bin_masses, intervention_logit, mean_shift
 from .evidence import Evidence
 from .numerics import log_normal_mass, log_sigmoid, phi_over_mass
 from .params import BOUNDS, PERSONAL, Params
@@ -75,8 +84,10 @@ log = logging.getLogger(__name__)
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
-#: Names of the columns of a parameter row: Θ in PERSONAL order, then the two noise scales.
+#: Names of the columns of a parameter row: Θ in PERSONAL order, then the two noise scales, and
+#: optionally (a thirteenth column) the reversion rate.
 NAMES = PERSONAL + ("sigma_t", "sigma_f")
+REVERTING = NAMES + ("w_tr",)
 #: Tables, beliefs and messages are kept at 0 or at least this (smaller entries are set to 0,
 #: "flushed"), so that no product inside a matrix product leaves the normal range of doubles:
 #: a product below ~2e-308 costs BLAS about 75 times as much (measured on this machine).
@@ -125,8 +136,9 @@ class DenseLikelihood:
         numpy; both give the same numbers. By default compiled when numba can be imported.
 
     Call the object with an array (R, 12) of rows: Θ in :data:`~optimo.PERSONAL` order, then
-    sigma_t and sigma_f (raw values; see :data:`NAMES`). It returns the log-likelihoods (R,),
-    their gradients (R, 12) in the same coordinates, and ``ok`` (R,): False for a row that
+    sigma_t and sigma_f (raw values; see :data:`NAMES`), or (R, 13) with the reversion rate
+    ``w_tr`` last (:data:`REVERTING`). It returns the log-likelihoods (R,), their gradients
+    (R, 12) or (R, 13) in the same coordinates, and ``ok`` (R,): False for a row that
     could not be computed to the certified precision or whose evidence is impossible; such a
     row has log-likelihood -inf and gradient 0, and :class:`~optimo.HistogramBackend` should
     be asked instead (it names the impossible step).
@@ -217,19 +229,24 @@ class DenseLikelihood:
                 f"steps, {len(self.keys)} tables, bins={self.bins})")
 
     def check(self, thetas: np.ndarray) -> np.ndarray:
-        """``thetas`` as a float (R, 12) array, or ValueError naming the row and parameter."""
+        """``thetas`` as a float (R, 12) or (R, 13) array, or ValueError naming the row and
+        parameter."""
         thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
-        if thetas.ndim != 2 or thetas.shape[1] != len(NAMES) or thetas.shape[0] == 0:
+        if (thetas.ndim != 2 or thetas.shape[1] not in (len(NAMES), len(REVERTING))
+                or thetas.shape[0] == 0):
             raise ValueError(f"thetas must have shape (R, {len(NAMES)}) with R >= 1 "
-                             f"(columns {NAMES}), got {thetas.shape}")
-        lo = np.array([BOUNDS[n][0] for n in PERSONAL] + [0.0, 0.0])
-        hi = np.array([BOUNDS[n][1] for n in PERSONAL] + [np.inf, np.inf])
+                             f"(columns {NAMES}) or (R, {len(REVERTING)}) (with w_tr last), "
+                             f"got {thetas.shape}")
+        names = REVERTING[:thetas.shape[1]]
+        lo = np.array([BOUNDS[n][0] for n in PERSONAL] + [0.0, 0.0] + [BOUNDS["w_tr"][0]])
+        hi = np.array([BOUNDS[n][1] for n in PERSONAL] + [np.inf, np.inf] + [BOUNDS["w_tr"][1]])
+        lo, hi = lo[:len(names)], hi[:len(names)]
         bad = ~np.isfinite(thetas) | (thetas < lo) | (thetas > hi)
-        bad[:, -2:] |= thetas[:, -2:] <= 0
+        bad[:, 10:12] |= thetas[:, 10:12] <= 0
         if bad.any():
             r, n = (int(x[0]) for x in np.nonzero(bad))
-            rule = "> 0" if n >= len(PERSONAL) else f"in [{lo[n]}, {hi[n]}]"
-            raise ValueError(f"thetas row {r}: parameter {NAMES[n]}={thetas[r, n]} must be "
+            rule = "> 0" if n in (10, 11) else f"in [{lo[n]}, {hi[n]}]"
+            raise ValueError(f"thetas row {r}: parameter {names[n]}={thetas[r, n]} must be "
                              f"finite and {rule}")
         return thetas
 
@@ -251,7 +268,8 @@ def _columns(thetas: np.ndarray, extra_dims: int) -> SimpleNamespace:
     """Each parameter of every row as an array (R, 1, ..., 1), named as in Params, so that
     the CPD formulas of :mod:`optimo.cpds` broadcast over the rows."""
     shape = (-1,) + (1,) * extra_dims
-    return SimpleNamespace(**{n: thetas[:, i].reshape(shape) for i, n in enumerate(NAMES)})
+    return SimpleNamespace(**{n: thetas[:, i].reshape(shape)
+                              for i, n in enumerate(REVERTING[:thetas.shape[1]])})
 
 
 def _toeplitz(v: np.ndarray, bins: int) -> np.ndarray:
@@ -266,6 +284,8 @@ class _Pass:
     def __init__(self, lik: DenseLikelihood, thetas: np.ndarray) -> None:
         self.lik, self.theta = lik, thetas
         self.R = thetas.shape[0]
+        #: rows with a reversion rate (13 columns): transitions over the whole grid per config
+        self.reverting = thetas.shape[1] == len(REVERTING)
         self._transition()
         self._critique()
         self._intervention()
@@ -283,6 +303,10 @@ class _Pass:
         that order on axis 2)."""
         lik, B = self.lik, self.lik.bins
         shift = mean_shift(_columns(self.theta, 1), lik.inputs[:, 0], lik.inputs[:, 1])
+        self.shift = shift
+        if self.reverting:          # built per configuration (see _reverting)
+            self._reverting_cfg = -1
+            return
         s = shift[:, :, None]                                             # (R, G, 1)
         sigma = self.theta[:, 10][:, None, None]
         lo = ((lik.d - 0.5) / B - s) / sigma
@@ -299,6 +323,35 @@ class _Pass:
         near = self.log_z >= _FAR_ROW
         self.row_factor = np.exp(-np.where(near, self.log_z, np.inf))
         self.far = [np.nonzero(~near[:, n]) for n in range(near.shape[1])]
+
+    def _reverting(self, cfg: int, slopes: bool = False):
+        """Eq 5.1 with reversion for configuration ``cfg``: the log transition (R, B, B) over
+        (source j, destination b), the untruncated bin mass over its normaliser, with the mean
+        mu_j = (1 - w_tr) c_j + shift. With ``slopes``, also d log mass / d mu and
+        d log mass / d sigma_t (R, B, B) and d log Z / d mu and d log Z / d sigma_t (R, B).
+        The last configuration asked for is kept."""
+        if self._reverting_cfg == cfg and (not slopes or self._reverting_out[1] is not None):
+            return self._reverting_out
+        lik, B = self.lik, self.lik.bins
+        sigma = self.theta[:, 10][:, None, None]
+        rate = self.theta[:, 12][:, None, None]
+        mu = (1.0 - rate) * lik.centres[None, :, None] + self.shift[:, cfg][:, None, None]
+        edges = np.arange(B + 1) / B
+        lo, hi = (edges[None, None, :-1] - mu) / sigma, (edges[None, None, 1:] - mu) / sigma
+        log_mass = _log_bin_masses(lo, hi)                                 # (R, B, B)
+        a, b = -mu / sigma, (1.0 - mu) / sigma                             # (R, B, 1)
+        log_z = log_normal_mass(a, b)
+        out = [log_mass - log_z, None]
+        if slopes:
+            p_lo, p_hi = phi_over_mass(lo, log_mass), phi_over_mass(hi, log_mass)
+            p_a, p_b = phi_over_mass(a, log_z)[..., 0], phi_over_mass(b, log_z)[..., 0]
+            a, b = a[..., 0], b[..., 0]
+            with np.errstate(invalid="ignore"):
+                out[1] = ((p_lo - p_hi) / sigma,
+                          (np.nan_to_num(lo) * p_lo - np.nan_to_num(hi) * p_hi) / sigma,
+                          (p_a - p_b) / sigma[..., 0], (a * p_a - b * p_b) / sigma[..., 0])
+        self._reverting_cfg, self._reverting_out = cfg, out
+        return out
 
     def _critique(self) -> None:
         """Eq 5.3 per row and outcome over bin differences, and its gradient."""
@@ -359,8 +412,16 @@ class _Pass:
             return self.tables[key]
         lik, B = self.lik, self.lik.bins
         cfg, code, crit = lik.keys[key].tolist()
-        gc = self.g[:, cfg] * self.c[:, crit] if crit >= 0 else self.g[:, cfg]
         p = None if code < 0 else self.interv[code % 2][code // 2]
+        if self.reverting:
+            log_m = self._reverting(cfg)[0]
+            if crit >= 0:
+                log_m = log_m + _toeplitz(self.log_c[:, crit], B)
+            m = np.exp(log_m)
+            if p is not None:
+                m *= p
+            return self._cached(key, _flushed(m))
+        gc = self.g[:, cfg] * self.c[:, crit] if crit >= 0 else self.g[:, cfg]
         if self.loops is not None:
             m = np.empty((self.R, B, B))
             self.loops.build_table(np.ascontiguousarray(gc), self.row_factor[:, cfg],
@@ -376,6 +437,9 @@ class _Pass:
             window = (B - 1 - js)[:, None] + np.arange(B)
             far = np.exp(log_gc[rows[:, None], window] - self.log_z[rows, cfg, js][:, None])
             m[rows, js] = _flushed(far if p is None else far * p[rows, js])
+        return self._cached(key, m)
+
+    def _cached(self, key: int, m: np.ndarray) -> np.ndarray:
         while self.tables and (len(self.tables) + 1) * m.nbytes > _TABLE_BUDGET:
             del self.tables[next(iter(self.tables))]          # oldest first
         self.tables[key] = m
@@ -387,8 +451,13 @@ class _Pass:
             return self.log_tables[(r, key)]
         lik, B = self.lik, self.lik.bins
         cfg, code, crit = lik.keys[key].tolist()
-        log_gc = self.log_g[r, cfg] + (self.log_c[r, crit] if crit >= 0 else 0.0)
-        out = _toeplitz(log_gc, B) - self.log_z[r, cfg][:, None]
+        if self.reverting:
+            out = self._reverting(cfg)[0][r]
+            if crit >= 0:
+                out = out + _toeplitz(self.log_c[r, crit], B)
+        else:
+            log_gc = self.log_g[r, cfg] + (self.log_c[r, crit] if crit >= 0 else 0.0)
+            out = _toeplitz(log_gc, B) - self.log_z[r, cfg][:, None]
         if code >= 0:
             x = intervention_logit(_columns(self.theta[r:r + 1], 2), lik.centres[None, :],
                                    lik.centres[None, :] - lik.centres[:, None],
@@ -596,6 +665,7 @@ class _Pass:
         diag = np.zeros((n_keys, R, 2 * B - 1))      # pair posterior per bin difference
         source = np.zeros((n_keys, R, B))            # ... per source bin
         slope = np.zeros((n_keys, 2, R, B))          # d log O_i / d logit, per dest and source
+        moves = np.zeros((n_keys, 3, R))             # reverting eq 5.1: d/d shift, sigma_t, w_tr
         if self.loops is not None:
             plain = np.empty((R, B, B))
         else:
@@ -623,6 +693,11 @@ class _Pass:
                 if key in self.extra:
                     self.loops.contract(self.extra[key], np.ones((R, B, B)), no_slope, sign,
                                         *out)
+                if self.reverting:
+                    full = plain * self.table(key)
+                    if key in self.extra:
+                        full += self.extra[key]
+                    moves[key] = self._reverting_moves(int(lik.keys[key, 0]), full)
                 continue
             np.matmul(a.transpose(0, 2, 1), w, out=xi)
             xi *= self.table(key)
@@ -630,17 +705,24 @@ class _Pass:
                 xi += self.extra[key]
             diag[key] = _diagonal_sums(pad, B)
             source[key] = xi.sum(axis=2)
+            if self.reverting:
+                moves[key] = self._reverting_moves(int(lik.keys[key, 0]), xi)
             if p is not None:
                 q = xi * p
                 slope[key, 0], slope[key, 1] = sign * q.sum(axis=1), sign * q.sum(axis=2)
         cfg, code, crit = lik.keys.T
-        grad = np.zeros((R, len(NAMES)))
-        # eq 5.1: the log mass is a function of d, the log normaliser of the source bin j
-        d_shift = (np.einsum("krd,rkpd->rkp", diag, self.dg[:, cfg])
-                   - np.einsum("krj,rkpj->rkp", source, self.dz[:, cfg]))    # (R, keys, 2)
+        grad = np.zeros((R, self.theta.shape[1]))
         p, prev = lik.inputs[cfg, 0], lik.inputs[cfg, 1]
-        grad[:, 0:3] = d_shift[:, :, 0] @ np.stack([np.ones_like(p), p, p - prev], axis=1)
-        grad[:, 10] = d_shift[:, :, 1].sum(axis=1)
+        if self.reverting:
+            grad[:, 0:3] = moves[:, 0].T @ np.stack([np.ones_like(p), p, p - prev], axis=1)
+            grad[:, 10] = moves[:, 1].sum(axis=0)
+            grad[:, 12] = moves[:, 2].sum(axis=0)
+        else:
+            # eq 5.1: the log mass is a function of d, the log normaliser of the source bin j
+            d_shift = (np.einsum("krd,rkpd->rkp", diag, self.dg[:, cfg])
+                       - np.einsum("krj,rkpj->rkp", source, self.dz[:, cfg]))  # (R, keys, 2)
+            grad[:, 0:3] = d_shift[:, :, 0] @ np.stack([np.ones_like(p), p, p - prev], axis=1)
+            grad[:, 10] = d_shift[:, :, 1].sum(axis=1)
         # eq 5.2: the logit is linear in (1, t_k, t_k - t_{k-1}, e_k)
         c = lik.centres
         total = slope[:, 0].sum(axis=2)                                       # (keys, R)
@@ -654,6 +736,17 @@ class _Pass:
                                   self.crit_grad[:, crit[seen]])
         grad[:, 11] = self.g_sigma_f
         return grad
+
+
+    def _reverting_moves(self, cfg: int, xi: np.ndarray) -> np.ndarray:
+        """Eq 5.1 with reversion: the pair posterior ``xi`` (R, B, B) of one table contracted
+        with the derivatives of its log transition in the shift, sigma_t and w_tr, (3, R)."""
+        _, (d_mass, s_mass, d_z, s_z) = self._reverting(cfg, slopes=True)
+        c = self.lik.centres
+        src = xi.sum(axis=2)
+        by_mu = np.einsum("rjb,rjb->rj", xi, d_mass) - src * d_z        # (R, B)
+        by_sigma = np.einsum("rjb,rjb->r", xi, s_mass) - np.einsum("rj,rj->r", src, s_z)
+        return np.stack([by_mu.sum(axis=1), by_sigma, -(by_mu @ c)])
 
 
 def _flushed(x: np.ndarray) -> np.ndarray:

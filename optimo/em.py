@@ -180,12 +180,14 @@ def _bounded(names, x0, fun, scale=None):
 
 
 def _fit_transition(t_now, t_prev, p_now, p_prev, params, prior_sd):
-    """Eq 5.1: maximise the truncated-Gaussian log density of t̂_k given t̂_{k-1}."""
+    """Eq 5.1: maximise the truncated-Gaussian log density of t̂_k given t̂_{k-1} (a reversion
+    rate ``w_tr`` stays as it is)."""
     sigma = params.sigma_t
     X = np.stack([np.ones_like(p_now), p_now, p_now - p_prev], axis=1)
+    base = (1.0 - params.w_tr) * t_prev
 
     def fun(w):
-        mu = t_prev + X @ w
+        mu = base + X @ w
         z = (t_now - mu) / sigma
         a, b = -mu / sigma, (1 - mu) / sigma
         log_z = log_normal_mass(a, b)
@@ -252,7 +254,8 @@ def _fit_critique(dt, c, params, prior_sd):
 
 
 def loglik_gradient(seqs: Sequence[Evidence], params: Params, backend: HistogramBackend,
-                    prior=None, noise: bool = False) -> tuple[float, np.ndarray]:
+                    prior=None, noise: bool = False,
+                    reversion: bool = False) -> tuple[float, np.ndarray]:
     """Observed-data log-likelihood and its gradient with respect to Θ (in PERSONAL order).
 
     By Fisher's identity the gradient of log P(evidence | Θ) equals the expected gradient of
@@ -260,9 +263,14 @@ def loglik_gradient(seqs: Sequence[Evidence], params: Params, backend: Histogram
     which the histogram backend's forward-backward pass provides. Pair posteriors are summed
     over pairs that share every quantity a factor depends on before any factor is evaluated.
     With ``noise`` the gradient has two more entries, d/d sigma_t (the bin masses and their
-    normalisers, eq 5.1) and d/d sigma_f (the truncated-normal feedback density, eq 5.4).
+    normalisers, eq 5.1) and d/d sigma_f (the truncated-normal feedback density, eq 5.4). With
+    ``reversion`` it has both of those and a thirteenth, d/d w_tr (the reverting transition of
+    :class:`optimo.cpds.RevertingPropagation`, whose mean moves by -t_{k-1} per unit of w_tr).
     """
-    total, grad = 0.0, np.zeros(len(PERSONAL) + (2 if noise else 0))
+    if reversion:
+        noise = True
+    total = 0.0
+    grad = np.zeros(len(PERSONAL) + (2 if noise else 0) + (1 if reversion else 0))
     centres, B = backend.centres, backend.bins
     span = 2 * B - 1                      # bin differences d = b - j lie in [-(B-1), B-1]
     for s in seqs:
@@ -279,27 +287,38 @@ def loglik_gradient(seqs: Sequence[Evidence], params: Params, backend: Histogram
         shift = mean_shift(params, inputs[:, 0], inputs[:, 1])
         sigma = params.sigma_t
         n_cfg = len(inputs)
-        w_d = np.bincount(cfg[k] * span + d, weights=w, minlength=n_cfg * span)
-        idx = np.flatnonzero(w_d)
-        c_, dd = idx // span, idx % span - (B - 1)
-        lo = ((dd - 0.5) / B - shift[c_]) / sigma
-        hi = ((dd + 0.5) / B - shift[c_]) / sigma
-        log_mass = log_normal_mass(lo, hi)
-        phi_lo, phi_hi = phi_over_mass(lo, log_mass), phi_over_mass(hi, log_mass)
-        g_cfg = np.bincount(c_, weights=w_d[idx] * (phi_lo - phi_hi) / sigma, minlength=n_cfg)
-        if noise:   # d lo / d sigma = -lo / sigma, likewise for hi
-            grad[10] += np.sum(w_d[idx] * (phi_lo * np.nan_to_num(lo)
-                                           - phi_hi * np.nan_to_num(hi))) / sigma
-        w_j = np.bincount(cfg[k] * B + j, weights=w, minlength=n_cfg * B)
-        idx = np.flatnonzero(w_j)
-        c_, jj = idx // B, idx % B
-        mu = centres[jj] + shift[c_]
-        a0, a1 = -mu / sigma, (1 - mu) / sigma
-        log_z = log_normal_mass(a0, a1)
-        phi_a0, phi_a1 = phi_over_mass(a0, log_z), phi_over_mass(a1, log_z)
-        g_cfg -= np.bincount(c_, weights=w_j[idx] * (phi_a0 - phi_a1) / sigma, minlength=n_cfg)
+        if reversion or params.w_tr != 0.0:
+            g_cfg, g_sigma, g_rate = _reverting_slopes(cfg[k], j, b, w, shift, params.w_tr,
+                                                       sigma, centres, n_cfg)
+            if noise:
+                grad[10] += g_sigma
+            if reversion:
+                grad[12] += g_rate
+        else:
+            w_d = np.bincount(cfg[k] * span + d, weights=w, minlength=n_cfg * span)
+            idx = np.flatnonzero(w_d)
+            c_, dd = idx // span, idx % span - (B - 1)
+            lo = ((dd - 0.5) / B - shift[c_]) / sigma
+            hi = ((dd + 0.5) / B - shift[c_]) / sigma
+            log_mass = log_normal_mass(lo, hi)
+            phi_lo, phi_hi = phi_over_mass(lo, log_mass), phi_over_mass(hi, log_mass)
+            g_cfg = np.bincount(c_, weights=w_d[idx] * (phi_lo - phi_hi) / sigma,
+                                minlength=n_cfg)
+            if noise:   # d lo / d sigma = -lo / sigma, likewise for hi
+                grad[10] += np.sum(w_d[idx] * (phi_lo * np.nan_to_num(lo)
+                                               - phi_hi * np.nan_to_num(hi))) / sigma
+            w_j = np.bincount(cfg[k] * B + j, weights=w, minlength=n_cfg * B)
+            idx = np.flatnonzero(w_j)
+            c_, jj = idx // B, idx % B
+            mu = centres[jj] + shift[c_]
+            a0, a1 = -mu / sigma, (1 - mu) / sigma
+            log_z = log_normal_mass(a0, a1)
+            phi_a0, phi_a1 = phi_over_mass(a0, log_z), phi_over_mass(a1, log_z)
+            g_cfg -= np.bincount(c_, weights=w_j[idx] * (phi_a0 - phi_a1) / sigma,
+                                 minlength=n_cfg)
+            if noise:
+                grad[10] -= np.sum(w_j[idx] * (phi_a0 * a0 - phi_a1 * a1)) / sigma
         if noise:
-            grad[10] -= np.sum(w_j[idx] * (phi_a0 * a0 - phi_a1 * a1)) / sigma
             grad[11] += _feedback_sigma_slope(s, k, b, w, centres, params.sigma_f)
         grad[0:3] += np.stack([np.ones(n_cfg), inputs[:, 0], inputs[:, 0] - inputs[:, 1]]) @ g_cfg
         # eq 5.2 depends on the pair through (i, e, b, d); d log S(+-z) / dz = +-S(-+z)
@@ -325,6 +344,42 @@ def loglik_gradient(seqs: Sequence[Evidence], params: Params, backend: Histogram
             grad[7:10] += Critique(s.c, params).log_prob_gradient(
                 (idx % span - (B - 1)) / B, (idx // span - 1).astype(float)) @ agg[idx]
     return total, grad
+
+
+def _reverting_slopes(cfg, j, b, w, shift, rate, sigma, centres, n_cfg):
+    """The transition's part of the Fisher gradient when the mean is
+    mu_j = (1 - rate) c_j + shift (eq 5.1 with reversion): the bin mass then depends on the
+    pair through (configuration, j, b), not through b - j alone.
+
+    ``cfg``, ``j``, ``b``, ``w`` are the configuration, source bin, destination bin and posterior
+    of each pair. Returns d/d shift per configuration (n_cfg,), d/d sigma_t and d/d rate, where
+    d mu / d rate = -c_j.
+    """
+    B = centres.size
+    key, inverse = np.unique((cfg * B + j) * B + b, return_inverse=True)
+    wk = np.bincount(inverse.reshape(-1), weights=w, minlength=key.size)
+    c_, jj, bb = key // (B * B), (key // B) % B, key % B
+    mu = (1.0 - rate) * centres[jj] + shift[c_]
+    lo, hi = (bb / B - mu) / sigma, ((bb + 1) / B - mu) / sigma
+    log_mass = log_normal_mass(lo, hi)
+    phi_lo, phi_hi = phi_over_mass(lo, log_mass), phi_over_mass(hi, log_mass)
+    slope = wk * (phi_lo - phi_hi) / sigma                      # w * d log mass / d mu
+    g_cfg = np.bincount(c_, weights=slope, minlength=n_cfg)
+    g_rate = -float(slope @ centres[jj])
+    g_sigma = float(np.sum(wk * (phi_lo * np.nan_to_num(lo) - phi_hi * np.nan_to_num(hi))))
+    # the normaliser of eq 5.1, by (configuration, source)
+    w_j = np.bincount(cfg * B + j, weights=w, minlength=n_cfg * B)
+    idx = np.flatnonzero(w_j)
+    c_, jj = idx // B, idx % B
+    mu = (1.0 - rate) * centres[jj] + shift[c_]
+    a0, a1 = -mu / sigma, (1 - mu) / sigma
+    log_z = log_normal_mass(a0, a1)
+    phi_a0, phi_a1 = phi_over_mass(a0, log_z), phi_over_mass(a1, log_z)
+    slope = w_j[idx] * (phi_a0 - phi_a1) / sigma
+    g_cfg -= np.bincount(c_, weights=slope, minlength=n_cfg)
+    g_rate += float(slope @ centres[jj])
+    g_sigma -= float(np.sum(w_j[idx] * (phi_a0 * a0 - phi_a1 * a1)))
+    return g_cfg, g_sigma / sigma, g_rate
 
 
 def _feedback_sigma_slope(s: Evidence, k, b, w, centres, sigma: float) -> float:

@@ -42,7 +42,7 @@ from .evidence import Evidence
 from .histogram import HistogramBackend
 from .lockstep import lockstep
 from .model import OPTIMo
-from .params import PERSONAL, Params
+from .params import BOUNDS, PERSONAL, Params
 from .population import (
     NAMES,
     Population,
@@ -89,34 +89,63 @@ class Objective:
         Extra zero-mean Gaussian penalties on named parameters on their own scale.
     fit_noise : (bool, bool)
         Whether sigma_t and sigma_f are estimated with Θ. Points then have the 12 coordinates
-        of :data:`~optimo.population.NAMES` (a fixed scale is pinned by its bounds), else the
-        ten of Θ.
-    engine : {"auto", "banded", "dense"}
+        of Θ and the noise scales (a fixed scale is pinned by its bounds), else the ten of Θ.
+    engine : {"auto", "banded", "dense", "exact"}
         The likelihood engine: :class:`~optimo.batched.BatchedLikelihood` (banded, fixed noise
-        scales; fastest on long sequences) or :class:`~optimo.dense.DenseLikelihood` (full
-        grid, batched over sequences, any noise scales; fastest on many short sequences).
-        ``"auto"`` takes the dense engine when a noise scale is fitted or the evidence is many
-        short sequences (at least 8, of 20 steps or fewer on average).
+        scales, eq 5.1 without reversion; fastest on long sequences),
+        :class:`~optimo.dense.DenseLikelihood` (full grid, batched over sequences, any noise
+        scales and reversion rate; fastest on many short sequences) or ``"exact"``, one
+        forward-backward pass of :class:`~optimo.HistogramBackend` per point
+        (:func:`optimo.em.loglik_gradient`; anything, one point at a time). ``"auto"`` takes
+        the dense engine when a noise scale is fitted or the evidence is many short sequences
+        (at least 8, of 20 steps or fewer on average), else the banded engine; with a reversion
+        rate (fitted, or fixed at a value other than 0), which the banded engine cannot hold,
+        it takes the dense engine for many short sequences and the exact one otherwise
+        (on one user's 100 windows of continuous performance, 0.014 s against the dense
+        engine's 0.05 s per point at 60 bins, 0.22 s against 1.8 s at 300).
+    w_tr : float
+        The reversion rate (:class:`optimo.cpds.RevertingPropagation`): fixed, or the starting
+        value if ``fit_reversion``.
+    fit_reversion : bool
+        Whether w_tr is estimated with Θ. Points then have all 13 coordinates of
+        :data:`~optimo.population.NAMES` (fixed noise scales pinned by their bounds).
+
+    The banded engine relies on the transition's bin mass depending on the bin difference
+    alone, which mean reversion breaks; a reverting objective therefore runs on the dense
+    engine, which builds the reverting transition over the whole grid, or on the exact backend,
+    which tabulates it over (source, destination) pairs on its windows.
     """
 
     def __init__(self, seqs: Sequence[Evidence], bins: int, sigma_t: float, sigma_f: float,
                  prior, population: Population | None, prior_sd: dict[str, float],
-                 fit_noise: tuple[bool, bool] = (False, False), engine: str = "auto"):
+                 fit_noise: tuple[bool, bool] = (False, False), engine: str = "auto",
+                 w_tr: float = 0.0, fit_reversion: bool = False):
         self.seqs, self.prior = list(seqs), prior
         self._reports = int(sum(np.count_nonzero(~np.isnan(x.f)) for x in self.seqs))
-        self.template = Params(sigma_t=sigma_t, sigma_f=sigma_f)
+        self.template = Params(sigma_t=sigma_t, sigma_f=sigma_f, w_tr=w_tr)
         self.population = population
         self.prior_sd = np.array([prior_sd.get(n, np.inf) for n in PERSONAL])
         self.fit_noise = (bool(fit_noise[0]), bool(fit_noise[1]))
-        self.size = len(NAMES) if any(self.fit_noise) else len(PERSONAL)
-        self.free = np.array([True] * len(PERSONAL) + list(self.fit_noise))[:self.size]
-        if engine not in ("auto", "banded", "dense"):
-            raise ValueError(f"engine must be 'auto', 'banded' or 'dense', got {engine!r}")
+        self.fit_reversion = bool(fit_reversion)
+        self.size = (len(NAMES) if self.fit_reversion
+                     else len(PERSONAL) + 2 if any(self.fit_noise) else len(PERSONAL))
+        self.free = np.array([True] * len(PERSONAL) + list(self.fit_noise)
+                             + [self.fit_reversion])[:self.size]
+        #: whether the likelihood has the reverting transition (w_tr fitted or not 0)
+        self.reverting = self.fit_reversion or self.template.w_tr != 0.0
+        if engine not in ("auto", "banded", "dense", "exact"):
+            raise ValueError(f"engine must be 'auto', 'banded', 'dense' or 'exact', got "
+                             f"{engine!r}")
         if engine == "auto":
             short = len(self.seqs) >= 8 and np.mean([len(x) for x in self.seqs]) <= 20
-            engine = "dense" if any(self.fit_noise) or short else "banded"
+            if self.reverting:
+                engine = "dense" if short else "exact"
+            else:
+                engine = "dense" if any(self.fit_noise) or short else "banded"
         if engine == "banded" and any(self.fit_noise):
             raise ValueError("the banded engine keeps the noise scales fixed; use 'dense'")
+        if engine == "banded" and self.reverting:
+            raise ValueError("the banded engine has no mean reversion (w_tr); use 'dense'")
         self.engine = engine
         self._build(bins)
 
@@ -126,6 +155,8 @@ class Objective:
             from .dense import DenseLikelihood
 
             self._lik = DenseLikelihood(self.seqs, self.bins, self.prior)
+        elif self.engine == "exact":
+            self._lik = None
         else:
             self._lik = BatchedLikelihood(self.seqs, self.bins, self.template.sigma_t,
                                           self.template.sigma_f, self.prior)
@@ -139,18 +170,29 @@ class Objective:
         return out
 
     def point(self, params: Params) -> np.ndarray:
-        """The natural coordinates of ``params`` (its noise scales included if fitted)."""
-        theta = params.vector()
-        if self.size > len(PERSONAL):
-            theta = np.concatenate([theta, [params.sigma_t, params.sigma_f]])
-        return to_natural(theta)
+        """The natural coordinates of ``params`` (its noise scales and reversion rate included
+        if the points have them)."""
+        theta = np.concatenate([params.vector(), [params.sigma_t, params.sigma_f, params.w_tr]])
+        return to_natural(theta[:self.size])
 
     def params(self, u: np.ndarray) -> Params:
+        """The parameters at natural point ``u``; those the objective keeps fixed are the
+        template's exactly (not their round trip through the natural scale)."""
         theta = from_natural(u)
         params = self.template.with_vector(theta[:len(PERSONAL)])
-        if self.size > len(PERSONAL):
-            params = params.replace(sigma_t=float(theta[10]), sigma_f=float(theta[11]))
+        for j, name in enumerate(("sigma_t", "sigma_f", "w_tr")):
+            if self.size > len(PERSONAL) + j and self.free[len(PERSONAL) + j]:
+                params = params.replace(**{name: float(theta[len(PERSONAL) + j])})
         return params
+
+    def _rows(self, thetas: np.ndarray) -> np.ndarray:
+        """The dense engine's parameter rows of points' parameters (R, size): Θ and the noise
+        scales, and the reversion rate where the likelihood has it."""
+        fixed = [self.template.sigma_t, self.template.sigma_f, self.template.w_tr]
+        width = len(PERSONAL) + (3 if self.reverting else 2)
+        rows = np.hstack([thetas, np.tile(fixed[thetas.shape[1] - len(PERSONAL):],
+                                          (len(thetas), 1))])
+        return rows[:, :width]
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Natural bounds of the points; a fixed noise scale is pinned to its value."""
@@ -193,12 +235,13 @@ class Objective:
         estimate = np.full(len(us), -math.inf)
         live = np.flatnonzero(lp + ll >= floor)
         if live.size and self.engine == "dense":
-            rows = thetas if self.size > len(PERSONAL) else np.hstack(
-                [thetas, np.tile([self.template.sigma_t, self.template.sigma_f],
-                                 (len(thetas), 1))])
+            rows = self._rows(thetas)
             ll[live], g, ok[live] = self._lik(rows[live])
             grad[live] = g[:, :self.size]
             estimate[live] = self._lik.estimate
+        elif live.size and self.engine == "exact":
+            for n in live.tolist():
+                ll[n], grad[n] = self._exact_point(us[n])
         elif live.size:
             ll[live], grad[live], ok[live] = self._lik(thetas[live])
         for n in np.flatnonzero(~ok).tolist():
@@ -233,7 +276,8 @@ class Objective:
                 if ll < floor:
                     return ll, np.zeros(self.size)
             ll, grad = loglik_gradient(self.seqs, params, self._exact, self.prior,
-                                       noise=self.size > len(PERSONAL))
+                                       noise=self.size > len(PERSONAL),
+                                       reversion=self.size > len(PERSONAL) + 2)
         except ValueError:   # evidence impossible under these parameters
             return -math.inf, np.zeros(self.size)
         except FloatingPointError as exc:   # beyond what doubles hold; a point to step back from
@@ -248,7 +292,8 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         init: Sequence[Params] = (), method: str = "ml", max_iter: int = 100,
         tol_theta: float = 1e-3, tol_loglik: float = 1e-6, max_ml_iter: int = 400,
         prior_sd: dict[str, float] | None = None, prior=None, bins: int = 300,
-        coarse_bins: int | None = 60, refine: int = 2, engine: str = "auto") -> OPTIMo:
+        coarse_bins: int | None = 60, refine: int = 2, engine: str = "auto",
+        w_tr: float | str | None = None) -> OPTIMo:
     """Personalise OPTIMo to one user's evidence (or to a pooled group) under a population.
 
     Parameters
@@ -274,12 +319,20 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         otherwise); ``"fit"`` estimates it with Θ, under the population's distribution of its
         logarithm (the default's: centred on 0.005 sqrt(W / 3) and 0.1, one and a half and one
         natural units wide).
+    w_tr : float or "fit", optional
+        The trust reversion rate of :class:`optimo.cpds.RevertingPropagation` (not in the
+        thesis): trust relaxes toward a performance-dependent level at this rate per window.
+        Omitted, it is the population's (0 for the default population: the thesis's
+        transition, eq 5.1); a number in [0, 1] keeps it fixed; ``"fit"`` estimates it with
+        Θ, under the population's distribution of it (the default's: centred on 0, with the
+        spread 1 - exp(-W / 30 s); see :mod:`optimo.population`). A fit with reversion runs on
+        the dense likelihood engine.
     backend : belief backend, optional
         Backend of the returned model (``HistogramBackend(bins)`` by default). The fit itself
         always computes exact histogram likelihoods on ``bins`` bins.
     init : sequence of Params
-        Extra starting points, climbed before the drawn ones; their noise scales must equal the
-        fit's fixed ones (a fitted scale starts from theirs).
+        Extra starting points, climbed before the drawn ones; their noise scales and reversion
+        rate must equal the fit's fixed ones (a fitted one starts from theirs).
     method : {"ml", "hard", "hard+ml"}
         ``"ml"`` (default) climbs the log posterior itself with a bounded quasi-Newton method
         (exact gradient by Fisher's identity). ``"hard"`` is the thesis's hard EM alone
@@ -300,7 +353,7 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         Every climb first runs to convergence on a ``coarse_bins`` histogram; the ``refine``
         best distinct results climb again at ``bins`` and the best of those wins.
         ``coarse_bins=None`` climbs at ``bins`` throughout.
-    engine : {"auto", "banded", "dense"}
+    engine : {"auto", "banded", "dense", "exact"}
         The likelihood engine (see :class:`Objective`).
 
     Returns
@@ -322,10 +375,13 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         raise ValueError(f"method must be 'hard+ml', 'hard' or 'ml', got {method!r}")
     fit_noise = (sigma_t == "fit", sigma_f == "fit")
     pop, window_s, sigma_t, sigma_f = resolve_population(population, window_s, sigma_t, sigma_f)
+    fit_reversion, w_tr = resolve_reversion(w_tr, pop)
     if method == "hard" and isinstance(population, Population):
         raise ValueError("hard EM takes no population; use method='ml' or 'hard+ml'")
     if method != "ml" and any(fit_noise):
         raise ValueError("noise scales are fitted by method='ml' only")
+    if method != "ml" and fit_reversion:
+        raise ValueError("the reversion rate w_tr is fitted by method='ml' only")
     prior_sd = dict(prior_sd or {})
     unknown = set(prior_sd) - set(PERSONAL)
     if unknown or any(not v > 0 for v in prior_sd.values()):
@@ -333,17 +389,19 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
                          f"got {prior_sd}")
     for n, p in enumerate(init):
         fixed = [(getattr(p, name), value) for name, value, free in
-                 (("sigma_t", sigma_t, fit_noise[0]), ("sigma_f", sigma_f, fit_noise[1]))
+                 (("sigma_t", sigma_t, fit_noise[0]), ("sigma_f", sigma_f, fit_noise[1]),
+                  ("w_tr", w_tr, fit_reversion))
                  if not free] if isinstance(p, Params) else [(None, 0)]
         if any(a != b for a, b in fixed):
-            raise ValueError(f"init[{n}] must be Params with the fit's fixed sigma_t={sigma_t} "
-                             f"and sigma_f={sigma_f}")
+            raise ValueError(f"init[{n}] must be Params with the fit's fixed sigma_t={sigma_t}, "
+                             f"sigma_f={sigma_f} and w_tr={w_tr} (those not fitted)")
     backend = HistogramBackend(bins=bins) if backend is None else backend
     rng = np.random.default_rng(seed)
     seeding = pop if pop is not None else default_population(window_s or 3.0, sigma_t, sigma_f)
     staged = method != "hard" and coarse_bins is not None and coarse_bins < bins
     objective = Objective(seqs, coarse_bins if staged else bins, sigma_t, sigma_f, prior,
-                          None if method == "hard" else pop, prior_sd, fit_noise, engine)
+                          None if method == "hard" else pop, prior_sd, fit_noise, engine,
+                          w_tr, fit_reversion)
     lo, hi = objective.bounds()
     starts = [objective.point(p) for p in init]
     starts += [np.clip(u, lo, hi) for u in seeding.sample(rng, restarts, objective.size)]
@@ -399,6 +457,7 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         "converged": best.converged,
         "on_bounds": on_bounds(best.u, objective.free),
         "noise_fitted": [name for name, free in zip(("sigma_t", "sigma_f"), fit_noise) if free],
+        "w_tr_fitted": fit_reversion,
         "engine": objective.engine,
         "seconds": time.perf_counter() - began,
         "prior_sd": prior_sd,
@@ -442,6 +501,26 @@ def resolve_population(population, window_s, sigma_t, sigma_f):
     sigma_t = population.sigma_t if sigma_t in (None, "fit") else sigma_t
     sigma_f = population.sigma_f if sigma_f in (None, "fit") else sigma_f
     return population, population.window_s, sigma_t, sigma_f
+
+
+def resolve_reversion(w_tr, population: Population | None) -> tuple[bool, float]:
+    """Whether a fit estimates the reversion rate, and its fixed or starting value.
+
+    None is the population's (0 without one: the thesis's transition); ``"fit"`` starts from
+    it; a number in [0, 1] is taken as it is.
+    """
+    base = 0.0 if population is None else population.w_tr
+    if w_tr is None:
+        return False, base
+    if isinstance(w_tr, str):
+        if w_tr != "fit":
+            raise ValueError(f"w_tr must be a number in [0, 1] or 'fit', got {w_tr!r}")
+        return True, base
+    lo, hi = BOUNDS["w_tr"]
+    if (isinstance(w_tr, bool) or not isinstance(w_tr, (int, float, np.floating))
+            or not lo <= w_tr <= hi):
+        raise ValueError(f"w_tr must be a number in [{lo}, {hi}] or 'fit', got {w_tr!r}")
+    return False, float(w_tr)
 
 
 def on_bounds(u: np.ndarray, free: np.ndarray | None = None,
@@ -560,4 +639,4 @@ def _ascend(request, run: Climb, max_iter: int, bounds, patience: int = 40,
                  tuple(history))
 
 
-__all__ = ["Climb", "Objective", "climb", "fit", "resolve_population"]
+__all__ = ["Climb", "Objective", "climb", "fit", "resolve_population", "resolve_reversion"]

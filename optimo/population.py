@@ -18,10 +18,14 @@ is a sensible description of a group of people, and on which the fits climb:
 * critique offset and steepness ``o_c, k_c`` (eq 5.3): u = log(value);
 * misclick rate ``b_c`` in (0, 1/3): u = logit(3 b_c), so a fitted rate never reaches 0, where a
   critique that occurs would have probability 0;
-* noise scales ``sigma_t, sigma_f`` (eqs 5.1, 5.4), when they are fitted: u = log(sigma).
+* noise scales ``sigma_t, sigma_f`` (eqs 5.1, 5.4), when they are fitted: u = log(sigma);
+* the trust reversion rate ``w_tr`` in [0, 1] (:class:`optimo.cpds.RevertingPropagation`), when
+  it is fitted: linear, u = w_tr / 0.01, so that 0 (the thesis's transition) is a point of the
+  scale, not its end at infinity as on a log or logit scale; its bounds [0, 100] keep it a rate.
 
 A :class:`Population` is a mean and a standard deviation per natural coordinate (independent
-coordinates), the window length W it describes, and the noise scales its users share.
+coordinates), the window length W it describes, and the noise scales and reversion rate its users
+share.
 
 **The default population** (:func:`default_population`) is what a single user is fitted against
 when no cohort is at hand. It is built from scale arguments and from what the thesis reports, never
@@ -40,7 +44,15 @@ from evaluation data:
   misclicks have b_c = 0.02 (between 0.001 and 0.26 at two standard deviations);
 * when the noise scales are fitted, sigma_t is centred on 0.005 sqrt(W / 3) (the thesis's 0.005
   for 3-s windows, growing like a random walk's spread) and sigma_f on 0.1 (§5.3.3), their
-  logarithms with standard deviations 1.5 and 1.
+  logarithms with standard deviations 1.5 and 1;
+* when the reversion rate is fitted, it is centred on 0, the thesis's random walk (so reversion
+  has to be earned by the data), with the standard deviation 1 - exp(-W / 30 s), 0.095 for 3-s
+  windows: trust that relaxes toward its performance level with a time constant of a minute
+  (0.049 per 3-s window) lies within one standard deviation, one of 14 s (0.19) at two, and a
+  trust that forgets its past within a few seconds (w_tr near 1 for 3-s windows, the trust
+  report then following the last window's performance alone) is improbable. The time constant,
+  not the rate, is what carries over between window lengths; for windows of a minute or more
+  the rate is left almost free (0.86 at W = 60 s).
 
 Trust moves per unit time, so for a window of W seconds the drift weights and o_c are multiplied
 by W / 3 and w_id and k_c divided by it (a change over a longer window is larger).
@@ -60,17 +72,23 @@ from .files import check_format, read_json, write_json
 from .params import BOUNDS, PERSONAL, Params
 
 FORMAT = "optimo-population"
-FORMAT_VERSION = 1
+#: Version 2 added the reversion coordinate ``w_tr``; files of version 1 (12 coordinates) are
+#: read with the default population's prior for it.
+FORMAT_VERSION = 2
 #: The noise scales, which a fit may estimate alongside Θ (in this order after PERSONAL).
 NOISE = ("sigma_t", "sigma_f")
-NAMES = PERSONAL + NOISE
+#: The trust reversion rate, which a fit may estimate too (after the noise scales).
+REVERSION = ("w_tr",)
+NAMES = PERSONAL + NOISE + REVERSION
+#: Relaxation time (s) whose per-window rate is the default prior's spread of w_tr.
+REVERSION_TIME_S = 30.0
 
 # (kind, reference scale) of each coordinate's natural transform
 _KIND = {
     "w_tb": ("linear", 1e-3), "w_tp": ("linear", 1e-3), "w_td": ("linear", 1e-3),
     "w_ib": ("asinh", 1.0), "w_it": ("asinh", 1.0), "w_id": ("asinh", 10.0),
     "w_ie": ("asinh", 1.0), "o_c": ("log", 1.0), "k_c": ("log", 1.0), "b_c": ("logit3", 1.0),
-    "sigma_t": ("log", 1.0), "sigma_f": ("log", 1.0),
+    "sigma_t": ("log", 1.0), "sigma_f": ("log", 1.0), "w_tr": ("linear", 1e-2),
 }
 #: Smallest positive values of the log-scaled parameters a fit may reach (0 is approached, not
 #: met). A fitted sigma_t stays above a third of a bin at B = 300, a fitted sigma_f above the
@@ -87,7 +105,7 @@ _THETA_HI = np.array([BOUNDS.get(n, (None, _CEIL.get(n)))[1] for n in NAMES])
 
 
 def to_natural(theta: np.ndarray) -> np.ndarray:
-    """Parameters (..., n) in :data:`NAMES` order (n = 10 or 12) on their natural scale."""
+    """Parameters (..., n) in :data:`NAMES` order (n = 10, 12 or 13) on their natural scale."""
     theta = np.asarray(theta, dtype=float)
     n = theta.shape[-1]
     kind, ref = _KINDS[:n], _REF[:n]
@@ -149,9 +167,11 @@ class Population:
 
     Attributes
     ----------
-    mean, sd : (12,) float arrays
+    mean, sd : (13,) float arrays
         Mean and standard deviation of each natural coordinate, in :data:`NAMES` order
-        (the ten of :data:`~optimo.PERSONAL`, then ``sigma_t`` and ``sigma_f``).
+        (the ten of :data:`~optimo.PERSONAL`, then ``sigma_t``, ``sigma_f`` and ``w_tr``).
+        Arrays of 12 (without ``w_tr``, as before it existed) get the default population's
+        prior of ``w_tr`` for the window appended.
     window_s : float
         Window length W (seconds) the population describes.
     sigma_t, sigma_f : float
@@ -162,6 +182,9 @@ class Population:
         ``"default"``, ``"cohort"`` or ``"custom"``.
     summary : dict
         How it was learned (filled by :func:`optimo.fit_cohort`).
+    w_tr : float
+        The reversion rate its users share (used whenever a fit keeps it fixed); 0, the
+        thesis's transition, by default.
     """
 
     mean: np.ndarray
@@ -172,10 +195,18 @@ class Population:
     users: int = 0
     source: str = "custom"
     summary: dict = field(default_factory=dict)
+    w_tr: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("mean", "sd"):
+        w = self.window_s
+        if isinstance(w, (int, float, np.floating)) and math.isfinite(w) and w > 0:
+            extra = reversion_prior(float(w))
+        else:
+            extra = (0.0, 1.0)     # the window check below names the problem
+        for n, name in enumerate(("mean", "sd")):
             arr = np.array(getattr(self, name), dtype=float)
+            if arr.shape == (len(NAMES) - 1,):
+                arr = np.append(arr, extra[n])
             if arr.shape != (len(NAMES),) or not np.all(np.isfinite(arr)):
                 raise ValueError(f"population {name} must be {len(NAMES)} finite numbers (one "
                                  f"per parameter of {NAMES}), got {arr!r}")
@@ -191,14 +222,20 @@ class Population:
                 raise ValueError(f"population {name} must be a positive number, got {value!r}")
             object.__setattr__(self, name, float(value))
         object.__setattr__(self, "users", int(self.users))
+        lo, hi = BOUNDS["w_tr"]
+        if not (isinstance(self.w_tr, (int, float, np.floating)) and lo <= self.w_tr <= hi):
+            raise ValueError(f"population w_tr must be a number in [{lo}, {hi}], "
+                             f"got {self.w_tr!r}")
+        object.__setattr__(self, "w_tr", float(self.w_tr))
 
     # the distribution ------------------------------------------------------------------------
 
     def centre(self) -> Params:
-        """The parameters at the population mean, with the population's noise scales."""
+        """The parameters at the population mean, with the population's noise scales and
+        reversion rate."""
         theta = from_natural(self.mean)
         return Params(**dict(zip(PERSONAL, theta[:len(PERSONAL)].tolist())),
-                      sigma_t=self.sigma_t, sigma_f=self.sigma_f)
+                      sigma_t=self.sigma_t, sigma_f=self.sigma_f, w_tr=self.w_tr)
 
     def log_density(self, u: np.ndarray, free: np.ndarray | None = None):
         """Gaussian log density (constants included) and its gradient at natural points ``u``.
@@ -225,7 +262,7 @@ class Population:
         if not (math.isfinite(factor) and factor > 0):
             raise ValueError(f"factor must be a positive number, got {factor!r}")
         return Population(self.mean, self.sd * factor, self.window_s, self.sigma_t,
-                          self.sigma_f, self.users, self.source, dict(self.summary))
+                          self.sigma_f, self.users, self.source, dict(self.summary), self.w_tr)
 
     def describe(self) -> pd.DataFrame:
         """One row per parameter: the centre and the central 95 % range on the parameter's own
@@ -253,6 +290,7 @@ class Population:
             "scales": {n: _KIND[n][0] for n in NAMES},
             "mean": self.mean.tolist(), "sd": self.sd.tolist(),
             "window_s": self.window_s, "sigma_t": self.sigma_t, "sigma_f": self.sigma_f,
+            "w_tr": self.w_tr,
             "users": self.users, "source": self.source, "summary": self.summary,
         }
 
@@ -262,15 +300,19 @@ class Population:
 
     @classmethod
     def from_dict(cls, data: dict) -> Population:
-        check_format(data, FORMAT, FORMAT_VERSION)
-        if list(data.get("names", [])) != list(NAMES):
-            raise ValueError(f"names must be {list(NAMES)}")
+        """A population from :meth:`to_dict`'s layout; version 1 (before ``w_tr``) too."""
+        check_format(data, FORMAT, (1, FORMAT_VERSION))
+        old = data["version"] == 1
+        names = NAMES[:-1] if old else NAMES
+        if list(data.get("names", [])) != list(names):
+            raise ValueError(f"names must be {list(names)}")
         scales = data.get("scales", {})
-        if any(scales.get(n) != _KIND[n][0] for n in NAMES):
+        if any(scales.get(n) != _KIND[n][0] for n in names):
             raise ValueError("the file's natural scales differ from this package's")
         return cls(np.array(data["mean"], dtype=float), np.array(data["sd"], dtype=float),
                    data["window_s"], data["sigma_t"], data["sigma_f"], data.get("users", 0),
-                   data.get("source", "custom"), data.get("summary") or {})
+                   data.get("source", "custom"), data.get("summary") or {},
+                   0.0 if old else data["w_tr"])
 
     @classmethod
     def load(cls, path: str | Path) -> Population:
@@ -278,9 +320,17 @@ class Population:
         return read_json(path, "OPTIMo population", cls.from_dict)
 
 
+def reversion_prior(window_s: float) -> tuple[float, float]:
+    """Natural mean and sd of ``w_tr`` in the default population for windows of ``window_s``:
+    centred on 0, spread by the per-window rate 1 - exp(-W / 30 s) (module docstring)."""
+    return 0.0, -math.expm1(-window_s / REVERSION_TIME_S) / _KIND["w_tr"][1]
+
+
 def default_population(window_s: float = 3.0, sigma_t: float = 0.005,
-                       sigma_f: float = 0.1) -> Population:
-    """The weakly-informative population of the module docstring, for windows of ``window_s``."""
+                       sigma_f: float = 0.1, w_tr: float = 0.0) -> Population:
+    """The weakly-informative population of the module docstring, for windows of ``window_s``
+    (``w_tr`` is the reversion rate its users share when a fit keeps it fixed; the prior of a
+    fitted one is centred on 0 whatever it is)."""
     if not (isinstance(window_s, (int, float)) and math.isfinite(window_s) and window_s > 0):
         raise ValueError(f"window_s must be a positive number of seconds, got {window_s!r}")
     per = window_s / 3.0
@@ -291,11 +341,12 @@ def default_population(window_s: float = 3.0, sigma_t: float = 0.005,
         "o_c": 0.001 * per, "k_c": 300.0 / per, "b_c": 0.02,
         "sigma_t": sigma_t, "sigma_f": sigma_f,
     }
-    mean = to_natural(np.array([centre[n] for n in NAMES]))
+    mean = to_natural(np.array([centre[n] for n in NAMES[:-1]]))
     drift_sd = min(0.01 * per, drift_hi / 2) / _REF[0]
     sd = np.array([drift_sd, drift_sd, drift_sd, 2.0, 2.0, 2.0, 2.0, 2.0, 1.5, 2.0, 1.5, 1.0])
-    return Population(mean, sd, window_s, sigma_t, sigma_f, 0, "default")
+    # the 13th coordinate, w_tr, is appended by Population from reversion_prior(window_s)
+    return Population(mean, sd, window_s, sigma_t, sigma_f, 0, "default", {}, w_tr)
 
 
-__all__ = ["NAMES", "NOISE", "Population", "default_population", "from_natural", "jacobian",
-           "natural_bounds", "to_natural"]
+__all__ = ["NAMES", "NOISE", "REVERSION", "Population", "default_population", "from_natural",
+           "jacobian", "natural_bounds", "reversion_prior", "to_natural"]
