@@ -322,21 +322,29 @@ def default_models(jobs: int = 1, restarts: int = 10, seed: int = 0, progress: b
     out = []
     for name in chosen:
         if name.startswith("OPTIMo_"):
-            _, window, mode = name.split("_")
-            if window not in shared:
-                shared[window] = optimo_models.OPTIMoFits(window, restarts=restarts, seed=seed,
-                                                          jobs=jobs, progress=progress)
-            out.append(optimo_models.OPTIMoModel(mode, fits=shared[window], name=name))
+            parts = name.split("_")
+            window, mode, family = parts[1], parts[2], "_".join(parts[3:])
+            if (window, family) not in shared:
+                shared[(window, family)] = optimo_models.OPTIMoFits(
+                    window, restarts=restarts, seed=seed, jobs=jobs, progress=progress,
+                    **optimo_models.FAMILIES[family])
+            out.append(optimo_models.OPTIMoModel(mode, fits=shared[(window, family)],
+                                                 name=name))
         else:
             out.append(build(name))
     return out
 
 
 def model_names() -> list[str]:
-    """Names :func:`default_models` and ``trustseek compare --models`` accept, in table order."""
+    """Names :func:`default_models` and ``trustseek compare --models`` accept, in table order:
+    ``OPTIMo_<window>_<mode>`` as in the thesis, ``OPTIMo_<window>_<mode>_rev`` with mean
+    reversion and fitted noise scales (:data:`analysis.baselines.optimo_models.FAMILIES`), then
+    the baselines."""
+    from .baselines.optimo_models import FAMILIES
     from .baselines.registry import NAMES
 
-    optimo_names = [f"OPTIMo_{w}_{m}" for w in ("fine", "coarse")
+    optimo_names = [f"OPTIMo_{w}_{m}" + (f"_{family}" if family else "")
+                    for family in FAMILIES for w in ("fine", "coarse")
                     for m in ("cohort", "alone", "pooled")]
     return optimo_names + list(NAMES)
 

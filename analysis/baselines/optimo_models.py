@@ -19,7 +19,9 @@ the seeds a cohort fit would give them) and the pooled Θ with restarts of its o
 Forecasts follow :func:`optimo.evaluate`: the model filters the training windows, then predicts
 each test window's feedback from the test evidence without the reports; a report is forecast by
 the window that holds it (the most probable value, as in the thesis, and the whole predictive
-distribution over the feedback grid).
+distribution over the feedback grid). The scores also hold ``rmse_f_mean``, the error of the
+predictive mean over the test windows with a report, and OPTIMo's intervention and critique
+accuracies and log-losses (:func:`optimo.evaluate`).
 
 A report made before the first session (``UserSplit.initial_f``) is not used: the fits start
 from a uniform belief, and the test forecasts from the last training belief.
@@ -39,6 +41,10 @@ from .base import GRID, Forecast, UserSplit
 #: Window length of the fine variant, seconds (thesis §5.3).
 FINE_WINDOW_S = 3.0
 MODES = ("cohort", "alone", "pooled")
+#: Families of fit options by name suffix: "" the thesis's model and noise scales (σ_t = 0.005
+#: per 3 s, σ_f = 0.1); "rev" beyond the thesis, with mean reversion (``w_tr``) and both noise
+#: scales fitted with Θ.
+FAMILIES = {"": {}, "rev": {"sigma_t": "fit", "sigma_f": "fit", "w_tr": "fit"}}
 
 
 def session_window(splits: Sequence[UserSplit]) -> float:
@@ -201,7 +207,8 @@ class OPTIMoModel:
         if not np.allclose(scores.pred_f.outcomes, GRID):
             raise AssertionError("OPTIMo's feedback grid is not the comparison's")
         extra = {k: v for k, v in scores.as_dict().items()
-                 if k in ("acc_i", "acc_c", "logloss_i", "logloss_c") and v is not None}
+                 if k in ("acc_i", "acc_c", "logloss_i", "logloss_c", "rmse_f_mean")
+                 and v is not None}
         return Forecast(point=scores.pred_f.mle[index], probs=probs, scores=extra)
 
 
