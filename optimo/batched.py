@@ -7,6 +7,12 @@ vectors through one forward-backward pass on the same B-bin histogram as
 :class:`~optimo.HistogramBackend` (the same numbers, to about 1e-13), every array carrying a
 leading restart axis.
 
+The engine is eq 5.1 as the thesis has it: its layout needs a transition whose bin mass depends
+on the source only through the bin difference, which the reverting transition of
+:class:`optimo.cpds.RevertingPropagation` (``w_tr`` != 0) does not have. It takes no reversion
+rate, and :class:`optimo.fitting.Objective` sends reverting fits to the dense engine or to the
+exact backend.
+
 **Layout.** A pass keeps the pairwise factor of a step on a band of bin differences: source bin
 j and slot m stand for the destination j + lo + m, and the band [lo, lo + D) holds every
 destination within reach of the truncated-normal transition of eq 5.1 (including the bins next to

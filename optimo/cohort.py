@@ -90,10 +90,13 @@ class CohortFit:
     alone: dict = field(default_factory=dict)
 
     def table(self) -> pd.DataFrame:
-        """One row per user: the personalised Θ, its training log-likelihood and log prior."""
+        """One row per user: the personalised Θ (and reversion rate, where the users have one),
+        its training log-likelihood and log prior."""
         rows = []
+        names = PERSONAL + (("w_tr",) if any(m.params.w_tr for m in self.models.values())
+                            else ())
         for user, model in self.models.items():
-            rows.append({"user": user, **{n: getattr(model.params, n) for n in PERSONAL},
+            rows.append({"user": user, **{n: getattr(model.params, n) for n in names},
                          "loglik": model.summary.get("loglik"),
                          "log_prior": model.summary.get("log_prior")})
         return pd.DataFrame(rows).set_index("user")
@@ -233,7 +236,7 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
         "mean_se": _mean_se(pictures, pop, hyper).tolist(),
         "rounds": rounds, "converged": bool(history[-1]["users_moved"] < tol
                                             and history[-1]["mean_shift"] < tol),
-        "history": history,
+        "history": history, "w_tr_fitted": fit_reversion,
     }, w_tr)
     # each user's model is the last round's fit; its prior was the population before the last
     # update, which the rounds' stopping rule makes indistinguishable from the final one

@@ -34,7 +34,9 @@ Table 5-1's weights with the widest windows), so the pieces are lifted by an exa
 when a chunk of steps is assembled; the lift cancels in every normalised quantity.
 
 Which pieces a network gets follows from its CPDs: a transition with ``log_bin_kernel`` is
-separable, otherwise it is tabulated over (source, destination) pairs from its bin masses; an
+separable, otherwise (the reverting transition of :class:`optimo.cpds.RevertingPropagation`,
+whose mean (1 - w_tr) t_{k-1} + shift moves with the source) it is tabulated over (source,
+destination) pairs from its bin masses; an
 observation with ``difference_only`` is a vector over bin differences, a non-pairwise one a
 vector over destinations, any other a table over pairs.
 

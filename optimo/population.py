@@ -266,13 +266,18 @@ class Population:
 
     def describe(self) -> pd.DataFrame:
         """One row per parameter: the centre and the central 95 % range on the parameter's own
-        scale, and the natural mean and sd (for a methods section)."""
+        scale, and the natural mean and sd (for a methods section). The reversion rate has a
+        row when the population's users revert (``w_tr`` not 0, or learned by a cohort fit
+        that fitted it)."""
         lo = from_natural(self.mean - 1.96 * self.sd)
         hi = from_natural(self.mean + 1.96 * self.sd)
         mid = from_natural(self.mean)
-        rows = [{"parameter": n, "scale": _KIND[n][0], "centre": mid[j], "low95": lo[j],
-                 "high95": hi[j], "natural_mean": self.mean[j], "natural_sd": self.sd[j]}
-                for j, n in enumerate(PERSONAL)]
+        names = PERSONAL + (REVERSION if self.w_tr != 0.0 or self.summary.get("w_tr_fitted")
+                            else ())
+        rows = [{"parameter": n, "scale": _KIND[n][0], "centre": mid[NAMES.index(n)],
+                 "low95": lo[NAMES.index(n)], "high95": hi[NAMES.index(n)],
+                 "natural_mean": self.mean[NAMES.index(n)],
+                 "natural_sd": self.sd[NAMES.index(n)]} for n in names]
         return pd.DataFrame(rows).set_index("parameter")
 
     def __repr__(self) -> str:

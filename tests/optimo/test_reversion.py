@@ -173,6 +173,21 @@ def test_long_sequences_equal_the_dense_reference(params, compiled_path):
     assert live.loglik == pytest.approx(f.loglik, abs=1e-9)
 
 
+def test_the_particle_backend_follows_the_reverting_histogram_filter():
+    # the particle backend only draws from and weighs by the transition; Monte Carlo error
+    # over five seeds, against how far the thesis's transition would put the belief
+    rng = np.random.default_rng(5)
+    ev = random_evidence(rng, 30)
+    params = MODERATE.replace(w_tr=0.3, w_tb=0.15, sigma_t=0.03)
+    exact = optimo.OPTIMo(params).filter(ev)
+    thesis = optimo.OPTIMo(params.replace(w_tr=0.0)).filter(ev)
+    errors = [np.mean(np.abs(optimo.OPTIMo(params, optimo.ParticleBackend(
+        particles=2000, seed=seed)).filter(ev).mean - exact.mean) / exact.std)
+        for seed in range(5)]
+    assert np.mean(errors) < 0.15
+    assert np.mean(np.abs(thesis.mean - exact.mean) / exact.std) > 3.0
+
+
 def test_saved_models_keep_the_rate_and_old_files_still_load(tmp_path):
     model = optimo.OPTIMo(MODERATE.replace(w_tr=0.25), window_s=3.0)
     model.save(tmp_path / "m.json")
@@ -365,6 +380,8 @@ def test_fit_and_cohort_api():
     rates = [m.params.w_tr for m in cohort.models.values()]
     assert all(0 <= r <= 1 for r in rates) and len(set(rates)) > 1
     assert optimo.OPTIMo.from_population(cohort.population).params.w_tr == centre
+    assert "w_tr" in cohort.population.describe().index and "w_tr" in cohort.table()
+    assert "w_tr" not in optimo.default_population().describe().index
 
 
 def test_the_synthetic_sampler_draws_reverting_trust():
