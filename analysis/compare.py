@@ -309,12 +309,12 @@ def _plain(v):
 
 def default_models(jobs: int = 1, restarts: int = 10, seed: int = 0, progress: bool = False,
                    names: Sequence[str] | None = None) -> list[TrustModel]:
-    """The models of :func:`model_names` (all of them by default), built with shared OPTIMo
-    fits: variants that differ only in mode cost one cohort fit."""
+    """The models called ``names`` (from :func:`model_names`; :func:`default_names` when
+    omitted), built with shared OPTIMo fits: variants that differ only in mode cost one fit."""
     from .baselines import optimo_models
     from .baselines.registry import build
 
-    chosen = list(names) if names is not None else model_names()
+    chosen = list(names) if names is not None else default_names()
     unknown = [n for n in chosen if n not in model_names()]
     if unknown:
         raise ValueError(f"unknown model(s) {unknown}; choose from {model_names()}")
@@ -349,6 +349,18 @@ def model_names() -> list[str]:
     return optimo_names + list(NAMES)
 
 
+def default_names() -> list[str]:
+    """What a comparison runs unless told otherwise: the thesis's OPTIMo variants, one
+    reverting variant (``OPTIMo_fine_pooled_rev``: one Θ, so one fit) and every baseline. The
+    other reverting variants fit each user on the exact engine, 5-12 times slower than the
+    thesis's model on 100-window users (``benchmarks/optimo_reversion.py``); ask for them by
+    name."""
+    names = model_names()
+    return [n for n in names if n.startswith("OPTIMo_") and not n.endswith("_rev")] + [
+        "OPTIMo_fine_pooled_rev"] + [
+        n for n in names if not n.startswith("OPTIMo_")]
+
+
 def compare_models(data, models: Sequence[TrustModel | str] | None = None,
                    train_sessions: int = 5, jobs: int = 1, *, alpha: float = 0.10,
                    restarts: int = 10, seed: int = 0, progress: bool = False) -> Comparison:
@@ -362,7 +374,7 @@ def compare_models(data, models: Sequence[TrustModel | str] | None = None,
         gives it (its reports before the first trial go to ``UserSplit.initial_f``), or
         evidence windows (compared as one frame per window).
     models : sequence of TrustModel or names, optional
-        Models, or names from :func:`model_names` (default: all of them).
+        Models, or names from :func:`model_names` (default: :func:`default_names`).
     train_sessions : int
         Training sessions per user; the rest are test sessions.
     jobs : int
