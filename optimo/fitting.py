@@ -525,10 +525,14 @@ def resolve_reversion(w_tr, population: Population | None) -> tuple[bool, float]
 
 def on_bounds(u: np.ndarray, free: np.ndarray | None = None,
               margin: float = 1e-6) -> list[str]:
-    """Names of the (free) natural coordinates within ``margin`` of their bounds."""
+    """Names of the (free) natural coordinates within ``margin`` of their bounds (w_tr at 0
+    is not one: no reversion is the thesis's model, not a parameter pressed against a wall)."""
     lo, hi = natural_bounds(len(u))
     span = hi - lo
     near = (u - lo < margin * span) | (hi - u < margin * span)
+    if len(u) > NAMES.index("w_tr"):
+        j = NAMES.index("w_tr")
+        near[j] = hi[j] - u[j] < margin * span[j]
     if free is not None:
         near &= free
     return [NAMES[j] for j in np.flatnonzero(near)]

@@ -259,3 +259,18 @@ def test_the_likelihood_ceiling_bounds_every_likelihood():
         except optimo.ImpossibleEvidenceError:
             continue
         assert ll <= top, obj.params(u)
+
+
+def test_no_reversion_is_not_reported_as_a_bound():
+    from optimo.fitting import on_bounds
+    from optimo.population import NAMES, natural_bounds
+
+    lo, hi = natural_bounds(len(NAMES))
+    u = 0.5 * (lo + hi)
+    j = NAMES.index("w_tr")
+    u[j] = lo[j]                       # w_tr = 0: the thesis's model
+    assert on_bounds(u) == []
+    u[j] = hi[j]
+    assert on_bounds(u) == ["w_tr"]
+    u[0] = lo[0]
+    assert on_bounds(u) == [NAMES[0], "w_tr"]
