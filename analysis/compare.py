@@ -350,14 +350,15 @@ def model_names() -> list[str]:
 
 
 def default_names() -> list[str]:
-    """What a comparison runs unless told otherwise: the thesis's OPTIMo variants, one
-    reverting variant (``OPTIMo_fine_pooled_rev``: one Θ, so one fit) and every baseline. The
-    other reverting variants fit each user on the exact engine, 5-12 times slower than the
-    thesis's model on 100-window users (``benchmarks/optimo_reversion.py``); ask for them by
-    name."""
+    """What a comparison runs unless told otherwise: the thesis's OPTIMo variants, two
+    reverting ones at W = 3 s (``OPTIMo_fine_alone_rev``, the best of all on reputation-driven
+    cohorts, and ``OPTIMo_fine_pooled_rev``, the best OPTIMo on the hybrid VR data) and every
+    baseline. A reverting fit runs on the exact engine, 5-12 times slower than the thesis's
+    model on 100-window users (``benchmarks/optimo_reversion.py``); the other four reverting
+    variants are there by name."""
     names = model_names()
     return [n for n in names if n.startswith("OPTIMo_") and not n.endswith("_rev")] + [
-        "OPTIMo_fine_pooled_rev"] + [
+        "OPTIMo_fine_alone_rev", "OPTIMo_fine_pooled_rev"] + [
         n for n in names if not n.startswith("OPTIMo_")]
 
 

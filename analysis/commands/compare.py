@@ -58,7 +58,8 @@ def _args(p: argparse.ArgumentParser) -> None:
                    help="also write the results JSON here")
     p.add_argument("--models", type=_model_list, default=None,
                    help="comma-separated models (default: the thesis's OPTIMo variants, "
-                        "OPTIMo_fine_pooled_rev and every baseline); a wrong name lists them all")
+                        "OPTIMo_fine_alone_rev, OPTIMo_fine_pooled_rev and every baseline); a "
+                        "wrong name lists them all")
     p.add_argument("--format", choices=FORMATS, default="auto", help="format of DATA")
     p.add_argument("--train-sessions", type=integer(1), default=5,
                    help="training sessions per user; the rest are forecast")
