@@ -19,6 +19,6 @@ from .schema import SchemaError, validate_frames
 from .synthetic import SyntheticUser, sample_cohort, sample_user
 
 __all__ = ["HybridTrustData", "ReputationParams", "SchemaError", "SyntheticUser", "hybrid_vr",
-           "read_frames", "read_hybrid_trust", "read_log", "read_hybrid_vr", "reputation", "sample_cohort",
-           "sample_reputation_cohort", "sample_reputation_user", "sample_user", "synthetic",
-           "validate_frames", "write_frames"]
+           "read_frames", "read_hybrid_trust", "read_hybrid_vr", "read_log", "reputation",
+           "sample_cohort", "sample_reputation_cohort", "sample_reputation_user", "sample_user",
+           "synthetic", "validate_frames", "write_frames"]
