@@ -25,7 +25,59 @@ Sections:
   parameters for the first.
 
     python benchmarks/optimo_reversion.py --vr [--per-user] [--cohort] [--trial-window 30]
-        [--synthetic] [--seeds 3 4 5] [--jobs 2] [--restarts 10] [--csv rows.csv]
+        [--no-pooled] [--synthetic] [--seeds 3 4 5] [--jobs 2] [--restarts 10] [--csv rows.csv]
+
+Measured (10 restarts, 300 bins; mean over users; "vs pers." is rmse_f against persistence):
+
+=============================================  ======  ===========  ======  =====  ==========
+VR data, 100 users, trials 1-5 -> 6-10         rmse_f  rmse_f_mean  crps_f  acc_i  vs pers.
+=============================================  ======  ===========  ======  =====  ==========
+persistence                                    0.0925               0.0805         0
+linear regression of Δf (the issue's)          0.0650               0.0581         -30 %
+pooled, sigma_t 0.1, sigma_f 0.1               0.0818  0.0947       0.0564  0.974  -12 %
+  + reversion (w_tr = 0, on its bound)         0.0818  0.0947       0.0564  0.974  -12 %
+pooled, sigma_t 0.1, sigma_f fit               0.0867  0.0813       0.0492  0.972  -6 %
+  + reversion (w_tr = 0.014)                   0.0830  0.0822       0.0494  0.972  -10 %
+pooled, sigma_t fit, sigma_f 0.1               0.0967  0.0819       0.0516  0.972  +5 %
+  + reversion (w_tr = 0.037)                   0.0885  0.0811       0.0511  0.972  -4 %
+pooled, sigma_t fit, sigma_f fit               0.0875  0.0719       0.0459  0.974  -5 %
+  + reversion (w_tr = 0.053)                   0.0749  0.0709       0.0446  0.974  -19 %
+same, default population of 30-s windows      0.0916  0.0700       0.0462  0.974  -1 %
+  + reversion (w_tr = 0.103)                   0.0758  0.0675       0.0443  0.974  -18 %
+per user, default population, noise fitted     0.0937  ...
+  + reversion                                  0.1038  ...
+=============================================  ======  ===========  ======  =====  ==========
+
+Reversion helps the pooled fits wherever sigma_t is fitted, most with both noise scales fitted
+(the best OPTIMo on these data: 19 % below persistence), and changes nothing at sigma_t = 0.1,
+where the fit puts w_tr on 0. It does not reach the regression (30 %): fitted alone by maximum
+likelihood from the pooled optimum, w_tr is 0.10 (rmse_f 0.0756), and the regression without
+its advice terms (Δf on 1, ok, f_prev: coefficient -0.14 on f_prev, close to OPTIMo's) scores
+0.0757, the same as OPTIMo with reversion. What the regression has and OPTIMo lacks is the
+advice in the dynamics: not adopting the advice lowers the next report (-0.10 with f_prev held,
+0.0661 with that term alone). Eq 5.2 does capture the link between non-adoption and low trust
+(P(i = 1) = 0.999 at trust 0.15, 0.003 at 0.76; smoothed trust 0.16 on trials with i = 1 and
+0.74 with i = 0, the reports 0.16 and 0.74), and it keys on the trust before the trial (logit
+9.9 - 2.1 t_k - 18.4 t_k-1), but as evidence about trust, not as a cause of its change. Per-user
+fits (five reports each) are worse than persistence with or without reversion.
+
+=========================================  ======  ===========  ======  =====  =========  ==========
+synthetic, 3 cohorts x 6 users (seeds      rmse_f  rmse_f_mean  crps_f  acc_i  logloss_i  vs pers.
+3-5), sessions 1-5 -> 6-10, per-user fits
+=========================================  ======  ===========  ======  =====  =========  ==========
+OPTIMo's sampler (w_tr = 0): persistence   0.1710               0.1479                    0
+  true parameters                          0.0818  0.0800       0.0469  0.904  0.243      -52 %
+  default population                       0.1050  0.0917       0.0556  0.864  0.333      -39 %
+  + reversion (w_tr 0.000-0.020)           0.1058  0.0993       0.0584  0.858  0.344      -38 %
+Beta reputation: persistence               0.1922               0.1589                    0
+  default population                       0.1539  0.1457       0.0979  0.729  0.695      -20 %
+  + reversion (w_tr 0.011-0.065)           0.1090  0.1088       0.0687  0.733  0.533      -43 %
+=========================================  ======  ===========  ======  =====  =========  ==========
+
+On OPTIMo's own data the fitted rates stay near 0 and the scores move little (rmse_f +1 %, CRPS
++5 %; one cohort of three lost, 0.059 -> 0.075, one gained, 0.149 -> 0.135). On the reputation
+supervisors, whose trust forgets, reversion takes a third off the error. A reverting fit of one
+user's 100 windows takes about 20 s (one exact histogram pass per point) against 2 s.
 """
 
 from __future__ import annotations
@@ -43,6 +95,20 @@ import optimo
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "hybrid-trust-vr"
 SCORES = ["rmse_f", "rmse_f_mean", "crps_f", "acc_i", "logloss_i"]
+
+
+class Rows(list):
+    """Per-user tables, written to ``csv`` (if given) each time one is added, so that a run
+    stopped part-way keeps what it measured."""
+
+    def __init__(self, csv: str | None) -> None:
+        super().__init__()
+        self.csv = csv
+
+    def append(self, table: pd.DataFrame) -> None:
+        super().append(table)
+        if self.csv:
+            pd.concat(self, ignore_index=True).to_csv(self.csv, index=False)
 
 
 def persistence(train: optimo.Evidence, test: optimo.Evidence) -> dict:
@@ -140,12 +206,12 @@ def _vr_user(ev, test, kw, seed):
     return scores(model, ev, test), model.params
 
 
-def run_vr(args) -> list[pd.DataFrame]:
+def run_vr(args, out: Rows) -> None:
     data, train, test = vr_split()
     users = list(train)
     base = pd.DataFrame([{"user": u, **persistence(train[u], test[u])} for u in users])
     b = float(base["rmse_f"].mean())
-    out = [base.assign(model="persistence")]
+    out.append(base.assign(model="persistence"))
     rows = [summary_row("persistence", base, b)]
     reg = regression_baseline(data, train, test)
     out.append(reg.assign(model="regression"))
@@ -153,7 +219,7 @@ def run_vr(args) -> list[pd.DataFrame]:
     seqs = [train[u] for u in users]
     best = None
     windows = [3.0] + ([args.trial_window] if args.trial_window else [])
-    for window in windows:
+    for window in windows if args.pooled else ():
         for st in (0.1, "fit"):
             for sf in (0.1, "fit"):
                 for rev in (None, "fit"):
@@ -209,7 +275,6 @@ def run_vr(args) -> list[pd.DataFrame]:
                   f"{cf.population.w_tr:.3f}", flush=True)
         show(rows, "VR data, personalised (sigma_t and sigma_f fitted; w_tr: median over "
                    "users)")
-    return out
 
 
 # ------------------------------------------------------------------------- synthetic cohorts
@@ -237,8 +302,8 @@ def _synthetic_user(train, test, truth, restarts):
     return out, rates
 
 
-def run_synthetic(args) -> list[pd.DataFrame]:
-    frames, rows = [], []
+def run_synthetic(args, out: Rows) -> None:
+    frames = []
     for source in ("model", "reputation"):
         for seed in args.seeds:
             users = synthetic_users(source, seed, args.users)
@@ -254,6 +319,7 @@ def run_synthetic(args) -> list[pd.DataFrame]:
                     frames.append(pd.DataFrame([{"source": source, "seed": seed,
                                                  "user": user, "model": model, **sc}]))
     table = pd.concat(frames, ignore_index=True)
+    out.append(table)
     for source in ("model", "reputation"):
         part = table[table["source"] == source]
         base = part[part["model"] == "persistence"]
@@ -271,12 +337,13 @@ def run_synthetic(args) -> list[pd.DataFrame]:
                    f"(s: seconds per fit)")
         print("rmse_f per seed:")
         print(per_seed.to_string(float_format=lambda v: f"{v:8.4f}"))
-    return [table]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vr", action="store_true")
+    ap.add_argument("--no-pooled", dest="pooled", action="store_false",
+                    help="skip the VR data's pooled fits")
     ap.add_argument("--per-user", action="store_true")
     ap.add_argument("--cohort", action="store_true")
     ap.add_argument("--trial-window", type=float, default=0.0,
@@ -291,17 +358,15 @@ def main() -> None:
     args = ap.parse_args()
     if not (args.vr or args.synthetic):
         ap.error("choose --vr and/or --synthetic")
-    frames = []
+    rows = Rows(args.csv)
     began = time.perf_counter()
     if args.vr:
         if not DATA.exists():
             ap.error(f"the VR data is not at {DATA}")
-        frames += run_vr(args)
+        run_vr(args, rows)
     if args.synthetic:
-        frames += run_synthetic(args)
+        run_synthetic(args, rows)
     print(f"\ntotal {time.perf_counter() - began:.0f} s")
-    if args.csv:
-        pd.concat(frames, ignore_index=True).to_csv(args.csv, index=False)
 
 
 if __name__ == "__main__":
