@@ -33,7 +33,7 @@ Measured (10 restarts, 300 bins; mean over users; "vs pers." is rmse_f against p
 VR data, 100 users, trials 1-5 -> 6-10         rmse_f  rmse_f_mean  crps_f  acc_i  vs pers.
 =============================================  ======  ===========  ======  =====  ==========
 persistence                                    0.0925               0.0805         0
-linear regression of Δf (the issue's)          0.0650               0.0581         -30 %
+regression of Δf (the issue's, clipped)        0.0650               0.0581         -30 %
 pooled, sigma_t 0.1, sigma_f 0.1               0.0818  0.0947       0.0564  0.974  -12 %
   + reversion (w_tr = 0, on its bound)         0.0818  0.0947       0.0564  0.974  -12 %
 pooled, sigma_t 0.1, sigma_f fit               0.0867  0.0813       0.0492  0.972  -6 %
@@ -44,8 +44,8 @@ pooled, sigma_t fit, sigma_f fit               0.0875  0.0719       0.0459  0.97
   + reversion (w_tr = 0.053)                   0.0749  0.0709       0.0446  0.974  -19 %
 same, default population of 30-s windows      0.0916  0.0700       0.0462  0.974  -1 %
   + reversion (w_tr = 0.103)                   0.0758  0.0675       0.0443  0.974  -18 %
-per user, default population, noise fitted     0.0937  ...
-  + reversion                                  0.1038  ...
+per user, default population, noise fitted     0.0937  0.0902       0.0597  0.952  +1 %
+  + reversion (median w_tr 0.016)              0.1038  0.1007       0.0709  0.956  +12 %
 =============================================  ======  ===========  ======  =====  ==========
 
 Reversion helps the pooled fits wherever sigma_t is fitted, most with both noise scales fitted
@@ -154,7 +154,8 @@ def vr_split():
 def regression_baseline(data, train, test) -> pd.DataFrame:
     """The issue's reference: pooled least squares of the change in reported trust on
     (1, ok, i, ok * i, f_prev) over the training trials (trial 1 from the report before it),
-    rolled forward from the last training report over the test trials, clipped to [0, 1]."""
+    rolled forward from the last training report over the test trials, clipped to [0, 1]
+    (unclipped, as in the issue, its rmse_f is 0.0654 instead of 0.0650)."""
     X, y = [], []
     for u, ev in train.items():
         prev = np.concatenate([[data.initial_trust[u]], ev.f[:-1]])
