@@ -15,9 +15,11 @@ same on :class:`datasets.studies.coverage.CoverageLogs` with :mod:`analysis.stat
   session, so it enters the session-wide ranking only;
 * a person whose vehicle never reached a segment with some agent (the segment's metrics are
   undefined) is left out of that segment's ranking, and the report says how many were;
-* a sensitivity table ranks the tracker agents alone (MANUAL left out): the simulated person
-  steers MANUAL on the exact ground truth, which no person at a gamepad could, and that one
-  agent's all-first-or-last ranks otherwise dominate the pooled tests.
+* a sensitivity table ranks the tracker agents alone (MANUAL left out): MANUAL is last on
+  intervention ratio and preference by construction and its distance and coverage rest on the
+  simulated person's teleoperation skill (an aiming error chosen, not measured:
+  :class:`hardware.sim.human.Person`), and that one agent's all-first-or-last ranks otherwise
+  dominate the pooled tests.
 
 The thesis prints no mean ranks or p-values for this study in its text (they are drawn in
 Figure 3-5), so the comparisons are of orders and of significance: who ranks ahead of whom,
@@ -144,8 +146,9 @@ def _scope_stats(sessions: pd.DataFrame, scope: str, exclude: tuple[str, ...] = 
 
 #: one line per cause of a disagreement, for the comparison's note (the notes explain each)
 SHORT_REASON = {
-    "manual": ("differs: the simulated person steers MANUAL on the exact ground truth, more "
-               "precisely than a person with a gamepad"),
+    "manual": ("differs: the simulated person's teleoperation (an aiming error of about 2 m, "
+               "chosen, not measured) tracks about as well as the trackers, so MANUAL's "
+               "performance ranks do not sink it"),
     "kemeny": ("differs: a polarised MANUAL (first or last per metric) wins pairwise "
                "majorities while its mean rank is middling"),
     "ties": ("differs: coverage and failure ratio tie across agents and MANUAL's ranks average "
@@ -286,17 +289,18 @@ def _why(causes: list[str], res: dict[str, dict], sessions: pd.DataFrame) -> lis
     why = []
     if "manual" in causes or "kemeny" in causes:
         why.append(
-            "MANUAL: the simulated person steers by pure pursuit of the exact ground truth "
-            "(hardware.sim.human, the scripted supervisor's hands) with a tenth of full "
-            "deflection of noise, so under MANUAL they fly closer to the boundary than any "
-            f"tracker (mean distance {_mean(sessions, 'manual', 'mean_distance'):.2f} m against "
+            "MANUAL: the simulated person steers by pure pursuit of the boundary as they "
+            "perceive it, off sideways by an error of about 2 m s.d. that wanders over a few "
+            "seconds (hardware.sim.human.Person.teleop_error; a chosen value, not a measured "
+            "one), so under MANUAL they fly about as close to the boundary as the trackers "
+            f"(mean distance {_mean(sessions, 'manual', 'mean_distance'):.2f} m against "
             f"{_mean(sessions, inv[WB], 'mean_distance'):.2f}-"
-            f"{_mean(sessions, inv[CONST], 'mean_distance'):.2f} m) and cover more (coverage "
-            f"{_mean(sessions, 'manual', 'coverage'):.3f}); a person with a gamepad and a "
-            "camera view steers far less precisely, which is why MANUAL trailed the study on "
-            "performance as well as on workload and preference. Here MANUAL ranks first on "
-            "coverage and distance and last on intervention ratio and preference, so its mean "
-            "rank sits in the middle.")
+            f"{_mean(sessions, inv[CONST], 'mean_distance'):.2f} m) and, never losing the "
+            "coastline, cover more (coverage "
+            f"{_mean(sessions, 'manual', 'coverage'):.3f}). MANUAL ranks last on intervention "
+            "ratio and preference by construction, but its performance ranks are not the "
+            "study's, where MANUAL trailed on performance as well as on workload and "
+            "preference; where that leaves its mean rank in the middle, the direction differs.")
     if "kemeny" in causes:
         pw = res["session"]["kemeny"].pairwise
         contests = ", ".join(f"{a} {pw.loc[MANUAL, a]:g}-{pw.loc[a, MANUAL]:g}"

@@ -26,6 +26,12 @@ psychological process:
   trusting the robot steps in at smaller errors. They steer back with bounded noise (the
   geometry of :class:`~hardware.sim.supervisor.ScriptedSupervisor`) and let go within
   ``release`` metres, holding on ``hold`` (1 - t) seconds longer when trust is low.
+* **Teleoperating is imprecise.** Steering a whole session from the camera view (MANUAL,
+  §3.3), the person follows the boundary as they perceive it: the point they aim for is off
+  sideways by an error of s.d. ``teleop_error`` metres that wanders with a correlation time of
+  ``teleop_memory`` seconds (:class:`~hardware.sim.supervisor.ScriptedSupervisor`'s
+  ``teleop_error``). Steering back after taking over is not affected: the robot's own path
+  shows them where the boundary is.
 * **Ratings.** After a block with an agent, the agent's collaborative effort is rated from the
   block's mean trust and how little the person had to steer.
 
@@ -70,6 +76,8 @@ class Person:
     release: float = 1.0
     hold: float = 1.0
     steer_noise: float = 0.1
+    teleop_error: float = 2.0
+    teleop_memory: float = 4.0
     critique_step: float = 0.03
     misclick: float = 0.05
     prompt_gap: tuple[float, float] = (5.0, 10.0)
@@ -85,10 +93,13 @@ class Person:
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise ValueError(f"Person.{name} must be in [0, 1], got {v!r}")
         for name in ("gain", "loss", "forgetting", "reaction_delay", "hold", "steer_noise",
-                     "critique_step", "report_noise"):
+                     "teleop_error", "critique_step", "report_noise"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"Person.{name} must be a non-negative number, got {v!r}")
+        if not (math.isfinite(self.teleop_memory) and self.teleop_memory > 0.0):
+            raise ValueError(f"Person.teleop_memory must be a positive number, got "
+                             f"{self.teleop_memory!r}")
         if not 0.0 < self.good < self.tolerance:
             raise ValueError(f"Person needs 0 < good ({self.good!r}) < tolerance "
                              f"({self.tolerance!r})")
@@ -155,6 +166,8 @@ def sample_person(archetype: str, seed: int | np.random.Generator = 0,
                    release=base.release * distance)
     for n in ("initial", "propensity"):
         changes[n] = float(np.clip(getattr(base, n) + rng.normal(0, spread / 2), 0.05, 0.95))
+    # drawn last, so the people drawn before teleoperation skill was modelled stay the same
+    changes["teleop_error"] = base.teleop_error * float(np.exp(rng.normal(0, spread)))
     return dataclasses.replace(base, **changes)
 
 
@@ -253,6 +266,7 @@ class SimulatedHuman:
         self._hands = ScriptedSupervisor(
             map_, threshold=person.tolerance, release=person.release,
             reaction_delay=person.reaction_delay, noise=min(person.steer_noise, max_steer),
+            teleop_error=person.teleop_error, teleop_memory=person.teleop_memory,
             vehicle=vehicle, max_steer=max_steer, seed=hands)
         # what the next rating is about; an off-course reset does not start a new block
         self._block_trust: list[float] = []
@@ -267,8 +281,9 @@ class SimulatedHuman:
         h = self._hands
         other._hands = ScriptedSupervisor(
             map_, threshold=h.threshold, release=h.release, reaction_delay=h.reaction_delay,
-            noise=h.noise, noise_memory=h.noise_memory, vehicle=h.vehicle,
-            max_steer=h.max_steer, seed=h._rng)
+            noise=h.noise, noise_memory=h.noise_memory, teleop_error=h.teleop_error,
+            teleop_memory=h.teleop_memory, vehicle=h.vehicle, max_steer=h.max_steer,
+            seed=h._rng)
         other.reset()
         return other
 
@@ -292,7 +307,7 @@ class SimulatedHuman:
 
         ``stalled`` (the vehicle stands still) counts as astray, as for the scripted supervisor.
         """
-        steer = self._hands.update(t, x, y, heading, teleoperate=True)
+        steer = self._hands.update(t, x, y, heading, teleoperate=True, teleop_error=teleoperate)
         dist = steer.distance
         dt = 0.0 if self._last_t is None else t - self._last_t
         if dt < 0:

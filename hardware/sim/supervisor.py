@@ -41,6 +41,9 @@ and to the off-course monitor (reset after 5 s beyond 6 m):
   vehicle rejoins the boundary within about two look-ahead distances;
 * ``noise = 0.1`` with ``noise_memory = 0.8`` -- the stick is off by at most a tenth of full
   deflection, correlated over about half a second.
+* ``teleop_error = 0`` -- the scripted supervisor aims at the exact boundary even when it steers
+  the whole session; :class:`~hardware.sim.human.SimulatedHuman` gives its people an aiming
+  error while they teleoperate (see there).
 
 What these do to the CONST agent on the course is measured in :mod:`hardware.sim`'s docstring.
 """
@@ -113,6 +116,14 @@ class ScriptedSupervisor:
         smoothly (0: independent draws).
     max_steer : float
         Largest command magnitude, in ``(0, 1]``.
+    teleop_error : float
+        Standard deviation (metres) of a sideways error in the aimed-for point while
+        teleoperating (``update(..., teleoperate=True)``): the boundary as a person perceives
+        it from the camera view over a whole session of steering, with no agent's path to
+        correct against.  The error is a stationary Ornstein-Uhlenbeck process in time; 0 (the
+        default) aims at the exact boundary.
+    teleop_memory : float
+        Correlation time (seconds, > 0) of that error.
     vehicle : VehicleParams, optional
         Speed and maximum turn rate used to turn the pursuit curvature into a normalised
         command; default ``VehicleParams()``.
@@ -129,6 +140,7 @@ class ScriptedSupervisor:
     def __init__(self, map_: Map, *, threshold: float = 3.0, reaction_delay: float = 0.5,
                  release: float = 1.0, lookahead: float = 8.0, noise: float = 0.1,
                  noise_memory: float = 0.8, max_steer: float = 1.0,
+                 teleop_error: float = 0.0, teleop_memory: float = 4.0,
                  vehicle: VehicleParams | None = None,
                  seed: int | np.random.Generator = 0) -> None:
         if not isinstance(map_, Map):
@@ -153,6 +165,8 @@ class ScriptedSupervisor:
             raise ValueError(f"ScriptedSupervisor.noise_memory must lie in [0, 1), got "
                              f"{noise_memory!r}")
         self.noise_memory = m
+        self.teleop_error = _positive("teleop_error", teleop_error, allow_zero=True)
+        self.teleop_memory = _positive("teleop_memory", teleop_memory)
         self.vehicle = VehicleParams() if vehicle is None else vehicle
         if not isinstance(self.vehicle, VehicleParams):
             raise ValueError("ScriptedSupervisor.vehicle must be a VehicleParams, got "
@@ -175,6 +189,8 @@ class ScriptedSupervisor:
         self._astray_since: float | None = None
         self._intervening = False
         self._noise = 0.0
+        self._aim: float | None = None      # the teleoperation error (m), drawn on first use
+        self._aim_t: float | None = None
 
     @property
     def intervening(self) -> bool:
@@ -185,17 +201,19 @@ class ScriptedSupervisor:
         """The settings, for reports (``metrics.json``)."""
         return {"threshold": self.threshold, "reaction_delay": self.reaction_delay,
                 "release": self.release, "lookahead": self.lookahead, "noise": self.noise,
-                "noise_memory": self.noise_memory, "max_steer": self.max_steer}
+                "noise_memory": self.noise_memory, "max_steer": self.max_steer,
+                "teleop_error": self.teleop_error, "teleop_memory": self.teleop_memory}
 
     # -- geometry ------------------------------------------------------------------------------
-    def target(self, x: float, y: float) -> np.ndarray:
+    def target(self, x: float, y: float, offset: float = 0.0) -> np.ndarray:
         """The boundary point the supervisor aims for from ``(x, y)``.
 
         It is the ground-truth point nearest to a probe ``lookahead`` metres ahead of the
         vehicle along the course direction (the route tangent at the route point nearest the
         vehicle).  The probe keeps the vehicle's sideways offset, so the target lies on the
         boundary on the vehicle's side (for a road, the nearer edge), and near a task switch it
-        moves on to the next segment's boundary by itself.
+        moves on to the next segment's boundary by itself.  ``offset`` (metres) moves the
+        point sideways, to the left of the course direction for positive values.
         """
         p = np.array([[x, y]], dtype=np.float64)
         _, j = _nearest_on_polyline(p, self._route)
@@ -208,17 +226,21 @@ class ScriptedSupervisor:
                 t = float(np.clip(np.dot(probe - a, ab) / max(float(np.dot(ab, ab)), 1e-12),
                                   0.0, 1.0))
                 best, point = float(d[0]), a + t * ab
+        if offset:
+            ux, uy = self._route_dir[j[0]]
+            point = point + offset * np.array([-uy, ux])
         return point
 
-    def steering(self, x: float, y: float, heading: float) -> float:
+    def steering(self, x: float, y: float, heading: float, offset: float = 0.0) -> float:
         """Noise-free pursuit command towards :meth:`target`, in ``[-max_steer, max_steer]``.
 
         Pure pursuit: the arc through the vehicle tangent to its heading and through the target
         has curvature ``2 sin(alpha) / L`` (``alpha`` the bearing of the target off the heading,
         ``L`` its distance); times the speed that is a turn rate, divided by the maximum turn
         rate a normalised command.  A target behind the vehicle gets a full turn towards it.
+        ``offset`` moves the target sideways (:meth:`target`).
         """
-        tx, ty = self.target(x, y)
+        tx, ty = self.target(x, y, offset)
         dx, dy = tx - x, ty - y
         dist = math.hypot(dx, dy)
         if dist < 1e-9:
@@ -230,9 +252,22 @@ class ScriptedSupervisor:
         u = rate / self.vehicle.max_turn_rate
         return float(np.clip(u, -self.max_steer, self.max_steer))
 
+    def _teleop_offset(self, t: float) -> float:
+        """The aiming error at time ``t``: exact Ornstein-Uhlenbeck steps between frames, a
+        draw from its stationary law at the first."""
+        z = float(self._rng.standard_normal())
+        if self._aim is None or self._aim_t is None:
+            self._aim = self.teleop_error * z
+        else:
+            a = math.exp(-max(t - self._aim_t, 0.0) / self.teleop_memory)
+            self._aim = a * self._aim + math.sqrt(1.0 - a * a) * self.teleop_error * z
+        self._aim_t = t
+        return self._aim
+
     # -- the per-frame decision ----------------------------------------------------------------
     def update(self, t: float, x: float, y: float, heading: float, *,
-               stalled: bool = False, teleoperate: bool = False) -> SupervisorDecision:
+               stalled: bool = False, teleoperate: bool = False,
+               teleop_error: bool | None = None) -> SupervisorDecision:
         """Watch the pose at time ``t`` (seconds) and decide whether and how to steer.
 
         Parameters
@@ -245,6 +280,11 @@ class ScriptedSupervisor:
             The vehicle stands still (its commands timed out); counts as astray.
         teleoperate : bool
             Steer regardless of the distance (the MANUAL configuration).
+        teleop_error : bool, optional
+            Aim with the ``teleop_error`` (default: when ``teleoperate``).  A caller that uses
+            ``teleoperate=True`` to get a command on every frame and decides for itself whether
+            to use it (:class:`~hardware.sim.human.SimulatedHuman`) says here whether the
+            person is teleoperating.
 
         Returns
         -------
@@ -277,5 +317,7 @@ class ScriptedSupervisor:
             self._astray_since = None
         if not self._intervening:
             return SupervisorDecision(False, None, dist)
-        u = self.steering(x, y, heading) + self._noise
+        aiming = teleoperate if teleop_error is None else bool(teleop_error)
+        offset = self._teleop_offset(t) if aiming and self.teleop_error > 0 else 0.0
+        u = self.steering(x, y, heading, offset) + self._noise
         return SupervisorDecision(True, float(np.clip(u, -self.max_steer, self.max_steer)), dist)

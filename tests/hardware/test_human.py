@@ -185,3 +185,35 @@ def test_an_off_course_reset_does_not_start_a_new_rating_block(line_map):
     frames(b, [0.2] * 20 + [5.0] * 20)
     b.reset()                                    # the simulator reset the vehicle
     assert a.rate_agent() == b.rate_agent()
+
+
+def _teleoperated_distance(m, person, seed):
+    """Mean distance to the boundary of a vehicle the person steers for 60 s (MANUAL)."""
+    from hardware.sim.vehicle import PlanarVehicle, VehicleParams
+
+    veh_p = VehicleParams()
+    veh = PlanarVehicle(veh_p, *m.route_pose(5.0))
+    human = SimulatedHuman(m, person, seed=seed)
+    dist = []
+    for k in range(600):
+        st = veh.state
+        d = human.update(k * veh_p.dt, st.x, st.y, st.heading, teleoperate=True)
+        veh.command(d.command * veh_p.max_turn_rate)
+        dist.append(d.distance)
+        veh.step()
+    return float(np.mean(dist[50:]))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_teleoperating_people_track_the_boundary_less_precisely(seed):
+    # on a coast, a person who perceives the boundary exactly stays within a few decimetres;
+    # the default aiming error (2 m s.d.) keeps them about a metre off on average, near the
+    # trackers' level; more error, farther off
+    from hardware.sim import maps
+
+    m = maps.generate("coastline", seed=seed, length=400.0)
+    person = dataclasses.replace(ARCHETYPES["typical"], steer_noise=0.05)
+    exact = _teleoperated_distance(m, dataclasses.replace(person, teleop_error=0.0), seed)
+    default = _teleoperated_distance(m, person, seed)
+    worse = _teleoperated_distance(m, dataclasses.replace(person, teleop_error=4.0), seed)
+    assert exact < 0.5 < 0.8 < default < worse

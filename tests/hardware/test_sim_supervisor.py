@@ -96,6 +96,33 @@ def test_noise_is_bounded_and_seeded(line_map):
     np.testing.assert_array_equal([d.command for d in out], a)
 
 
+def test_the_teleoperation_error_is_an_ornstein_uhlenbeck_process(line_map):
+    # closed form of the stationary process: s.d. sigma, lag-h correlation exp(-h dt / tau)
+    sigma, tau, dt = 2.0, 4.0, 0.1
+    sup = ScriptedSupervisor(line_map, teleop_error=sigma, teleop_memory=tau, seed=3)
+    x = np.array([sup._teleop_offset(k * dt) for k in range(200_000)])
+    assert x.std() == pytest.approx(sigma, rel=0.03)
+    for h in (1, 10, 40):
+        rho = np.corrcoef(x[:-h], x[h:])[0, 1]
+        assert rho == pytest.approx(math.exp(-h * dt / tau), abs=0.03)
+
+
+def test_the_teleoperation_error_moves_the_aim_sideways_only_when_teleoperating(line_map):
+    def commands(err, **kw):
+        sup = ScriptedSupervisor(line_map, reaction_delay=0.0, noise=0.0, teleop_error=err,
+                                 seed=1)
+        return np.array([d.command for d in _frames(sup, np.full(60, 1.0), **kw)])
+
+    exact = commands(0.0, teleoperate=True)
+    aimed = commands(2.0, teleoperate=True)
+    assert np.abs(aimed - exact).max() > 0.05
+    # steering back after a take-over aims at the exact boundary, whatever the setting
+    np.testing.assert_array_equal(commands(2.0, teleoperate=True, teleop_error=False), exact)
+    sup = ScriptedSupervisor(line_map, teleop_error=2.0, seed=1)
+    # the aimed-for point is offset to the left of the course direction (+y here)
+    np.testing.assert_allclose(sup.target(50.0, 1.0, offset=1.5), [58.0, 1.5], atol=1e-12)
+
+
 @pytest.mark.parametrize("kw, word", [({"threshold": 0.0}, "threshold"),
                                       ({"release": 3.0}, "release"),
                                       ({"reaction_delay": -1.0}, "reaction_delay"),
@@ -103,6 +130,8 @@ def test_noise_is_bounded_and_seeded(line_map):
                                       ({"noise_memory": 1.0}, "noise_memory"),
                                       ({"max_steer": 1.5}, "max_steer"),
                                       ({"lookahead": float("nan")}, "lookahead"),
+                                      ({"teleop_error": -1.0}, "teleop_error"),
+                                      ({"teleop_memory": 0.0}, "teleop_memory"),
                                       ({"seed": -1}, "seed")])
 def test_bad_settings_name_the_parameter(line_map, kw, word):
     with pytest.raises(ValueError, match=word):
