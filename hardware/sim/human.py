@@ -307,7 +307,8 @@ class SimulatedHuman:
 
         ``stalled`` (the vehicle stands still) counts as astray, as for the scripted supervisor.
         """
-        steer = self._hands.update(t, x, y, heading, teleoperate=True, teleop_error=teleoperate)
+        steer = self._hands.update(t, x, y, heading, teleoperate=True,
+                                   with_teleop_error=teleoperate)
         dist = steer.distance
         dt = 0.0 if self._last_t is None else t - self._last_t
         if dt < 0:

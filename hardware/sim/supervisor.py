@@ -267,7 +267,7 @@ class ScriptedSupervisor:
     # -- the per-frame decision ----------------------------------------------------------------
     def update(self, t: float, x: float, y: float, heading: float, *,
                stalled: bool = False, teleoperate: bool = False,
-               teleop_error: bool | None = None) -> SupervisorDecision:
+               with_teleop_error: bool | None = None) -> SupervisorDecision:
         """Watch the pose at time ``t`` (seconds) and decide whether and how to steer.
 
         Parameters
@@ -280,7 +280,7 @@ class ScriptedSupervisor:
             The vehicle stands still (its commands timed out); counts as astray.
         teleoperate : bool
             Steer regardless of the distance (the MANUAL configuration).
-        teleop_error : bool, optional
+        with_teleop_error : bool, optional
             Aim with the ``teleop_error`` (default: when ``teleoperate``).  A caller that uses
             ``teleoperate=True`` to get a command on every frame and decides for itself whether
             to use it (:class:`~hardware.sim.human.SimulatedHuman`) says here whether the
@@ -317,7 +317,7 @@ class ScriptedSupervisor:
             self._astray_since = None
         if not self._intervening:
             return SupervisorDecision(False, None, dist)
-        aiming = teleoperate if teleop_error is None else bool(teleop_error)
+        aiming = teleoperate if with_teleop_error is None else bool(with_teleop_error)
         offset = self._teleop_offset(t) if aiming and self.teleop_error > 0 else 0.0
         u = self.steering(x, y, heading, offset) + self._noise
         return SupervisorDecision(True, float(np.clip(u, -self.max_steer, self.max_steer)), dist)

@@ -117,7 +117,7 @@ def test_the_teleoperation_error_moves_the_aim_sideways_only_when_teleoperating(
     aimed = commands(2.0, teleoperate=True)
     assert np.abs(aimed - exact).max() > 0.05
     # steering back after a take-over aims at the exact boundary, whatever the setting
-    np.testing.assert_array_equal(commands(2.0, teleoperate=True, teleop_error=False), exact)
+    np.testing.assert_array_equal(commands(2.0, teleoperate=True, with_teleop_error=False), exact)
     sup = ScriptedSupervisor(line_map, teleop_error=2.0, seed=1)
     # the aimed-for point is offset to the left of the course direction (+y here)
     np.testing.assert_allclose(sup.target(50.0, 1.0, offset=1.5), [58.0, 1.5], atol=1e-12)
