@@ -48,6 +48,16 @@ def _model_list(text: str) -> list[str]:
     return names
 
 
+class _Models(argparse.Action):
+    """``--models a,b c``: names separated by commas, spaces or both."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        try:
+            setattr(namespace, self.dest, _model_list(",".join(values)))
+        except argparse.ArgumentTypeError as exc:
+            raise argparse.ArgumentError(self, str(exc)) from None
+
+
 def _args(p: argparse.ArgumentParser) -> None:
     from datasets.formats import FORMATS
 
@@ -56,10 +66,10 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=output_folder, required=True, help="output folder")
     p.add_argument("--json", type=output_file, default=None,
                    help="also write the results JSON here")
-    p.add_argument("--models", type=_model_list, default=None,
-                   help="comma-separated models (default: the thesis's OPTIMo variants, "
-                        "OPTIMo_fine_alone_rev, OPTIMo_fine_pooled_rev and every baseline); a "
-                        "wrong name lists them all")
+    p.add_argument("--models", nargs="+", action=_Models, default=None, metavar="MODEL",
+                   help="models, separated by commas or spaces (default: the thesis's "
+                        "OPTIMo variants, OPTIMo_fine_alone_rev, OPTIMo_fine_pooled_rev and "
+                        "every baseline); a wrong name lists them all")
     p.add_argument("--format", choices=FORMATS, default="auto", help="format of DATA")
     p.add_argument("--train-sessions", type=integer(1), default=5,
                    help="training sessions per user; the rest are forecast")

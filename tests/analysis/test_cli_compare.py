@@ -50,6 +50,16 @@ def test_compare_writes_what_the_api_computes(log_file, tmp_path, capsys):
     assert set(csv["model"]) == set(models.split(","))
 
 
+def test_models_may_be_separated_by_spaces_or_commas():
+    from analysis.cli import build_parser
+
+    parser = build_parser()
+    for given in (["persistence,AUTC", "ARMAV_aggr"], ["persistence", "AUTC", "ARMAV_aggr"],
+                  ["persistence, AUTC,ARMAV_aggr"]):
+        args = parser.parse_args(["compare", "README.md", "--out", "x", "--models", *given])
+        assert args.models == ["persistence", "AUTC", "ARMAV_aggr"]
+
+
 def test_bad_model_names_and_data_end_with_a_message(log_file, tmp_path, capsys):
     code, _, err = run(["compare", log_file, "--out", tmp_path / "x", "--models", "ARMAV"],
                        capsys)
