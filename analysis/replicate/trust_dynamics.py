@@ -268,11 +268,11 @@ def analyse(logs, out: Path, jobs: int = 1, scheduler: str | None = None,
         fr, ne = ranking
         notes.append(f"Friedman over people on RMSE_f: p = {fr.pvalue:.3g}; Nemenyi CD "
                      f"{ne.cd:.2f}; best mean rank {pd.Series(dict(fr.mean_ranks)).idxmin()}.")
+    short = p.seconds < 60.0 or p.supervisors < 21
     for c in comps:
         if c.agrees is False:
-            notes.append(f"Disagrees with the thesis: {c.quantity} ({c.source}). The simulated "
-                         "supervisors' trust follows hardware.sim.human's dynamics, not people's, "
-                         "and the quick protocol's short sessions hold few reports.")
+            notes.append(f"Disagrees with the thesis: {c.quantity} ({c.source}). "
+                         + _disagreement(c.quantity, short))
     per_person = base.reset_index()[["user", "rmse_f", "acc_i", "acc_c", "rho"]]
     return Section(
         key="trust_dynamics",
@@ -299,3 +299,20 @@ def _pct(v) -> str:
 
 def _num(v) -> str:
     return "—" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.2f}"
+
+
+def _disagreement(quantity: str, short: bool) -> str:
+    """Why the simulated cohort can disagree with the thesis on ``quantity``."""
+    if quantity.startswith("OPTIMo beats"):
+        why = ("The simulated supervisors' trust (hardware.sim.human) is a first-order lag of "
+               "the tracking quality they see, with forgetting: the form ARMAV fits (trust on "
+               "its last value and the current and previous performance), which the people of "
+               "§4.3 did not follow.")
+    else:
+        why = ("The simulated supervisors' trust follows hardware.sim.human's dynamics, not "
+               "people's; where the sweep is not monotone (the best value lies inside the range, "
+               "table above), a rank correlation over the whole range takes the sign of its "
+               "ends.")
+    if short:
+        why += " The protocol's cohort and sessions are smaller than the thesis's."
+    return why
