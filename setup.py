@@ -24,6 +24,7 @@ setup(
         "pymavlink>=2.4",
         "tqdm>=4.60",
         "joblib>=1.3",  # users of a cohort fit in parallel processes
+        "threadpoolctl>=3.1",  # one BLAS thread per study task: equal results for any --jobs
     ],
     extras_require={
         "test": ["pytest>=7", "hypothesis>=6", "scikit-posthocs>=0.9", "ruff>=0.17,<0.18"],

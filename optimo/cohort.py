@@ -295,13 +295,21 @@ def _run(tasks, jobs: int, progress: bool, desc: str):
 
 
 def _personalise(ev: Evidence, pop: Population, options: dict) -> tuple[OPTIMo, _Picture]:
-    """One user's MAP fit under ``pop`` and the quadratic picture of its log-likelihood."""
-    model = fit(ev, population=pop, **options)
-    fit_noise = (options["sigma_t"] == "fit", options["sigma_f"] == "fit")
-    objective = Objective([ev], options["bins"], model.params.sigma_t, model.params.sigma_f,
-                          options.get("prior"), pop, {}, fit_noise,
-                          w_tr=model.params.w_tr, fit_reversion=options.get("w_tr") == "fit")
-    return model, _picture(objective, objective.point(model.params))
+    """One user's MAP fit under ``pop`` and the quadratic picture of its log-likelihood.
+
+    On one BLAS thread, in this process or a worker alike: matrix products split over another
+    number of threads sum in another order, and the fits would then agree across ``jobs`` only
+    to rounding (see :mod:`datasets.studies.parallel`).
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        model = fit(ev, population=pop, **options)
+        fit_noise = (options["sigma_t"] == "fit", options["sigma_f"] == "fit")
+        objective = Objective([ev], options["bins"], model.params.sigma_t, model.params.sigma_f,
+                              options.get("prior"), pop, {}, fit_noise, w_tr=model.params.w_tr,
+                              fit_reversion=options.get("w_tr") == "fit")
+        return model, _picture(objective, objective.point(model.params))
 
 
 def _picture(objective: Objective, u: np.ndarray) -> _Picture:

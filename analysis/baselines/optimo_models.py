@@ -148,9 +148,13 @@ class _Fits:
 
 
 def _fit_alone(ev, seed, window_s, options):
+    from threadpoolctl import threadpool_limits
+
     import optimo
 
-    return optimo.fit(ev, seed=seed, window_s=window_s, **options)
+    # one BLAS thread wherever it runs, as optimo.cohort's users: equal fits for any jobs
+    with threadpool_limits(limits=1):
+        return optimo.fit(ev, seed=seed, window_s=window_s, **options)
 
 
 def _without_cohort(train: dict, modes: set, restarts: int, seed, jobs: int, window_s: float,

@@ -13,6 +13,13 @@ where the tasks run. :func:`map_tasks` runs them:
 A progress bar (tqdm) counts finished tasks when ``progress`` is a description. The simulator's
 per-session warnings (a vehicle off course, about to be reset) are not printed from the tasks:
 a study counts its resets in its tables instead.
+
+Every task runs with its BLAS and OpenMP libraries on one thread (``threadpoolctl``), wherever
+it runs. The tasks are the unit of parallelism, and a matrix product split over a different
+number of threads sums in a different order: in-process with two BLAS threads against loky's
+one-thread workers, the fitted OPTIMo parameters of the same person differed in the 15th digit
+(measured on the TACtiC study's tiny protocol), so "the same results for any jobs" would
+otherwise hold only to rounding.
 """
 
 from __future__ import annotations
@@ -74,12 +81,16 @@ def map_tasks(fn: Callable, tasks: Sequence[tuple], jobs: int = 1, scheduler: st
 
 
 def _quiet(fn, *args):
-    """``fn(*args)`` with the simulator's warnings held back (in whichever process runs it)."""
+    """``fn(*args)`` on one BLAS thread with the simulator's warnings held back (in whichever
+    process runs it)."""
+    from threadpoolctl import threadpool_limits
+
     log = logging.getLogger("hardware")
     level = log.level
     log.setLevel(logging.ERROR)
     try:
-        return fn(*args)
+        with threadpool_limits(limits=1):
+            return fn(*args)
     finally:
         log.setLevel(level)
 

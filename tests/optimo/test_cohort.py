@@ -68,6 +68,20 @@ def small_cohort():
     return {u.user: u.evidence for u in users}
 
 
+def test_cohort_fit_is_the_same_for_any_number_of_processes_at_the_default_bins():
+    # 300 bins: matrix products large enough for BLAS to split over threads; the users are
+    # fitted on one BLAS thread in this process and in the workers alike (without that, the
+    # populations differed in the last digits)
+    users = datasets.sample_cohort(3, seed=1, sessions=4, session_s=30.0)
+    train = {u.user: optimo.windows(u.frames, 3.0).sessions(0, 3) for u in users}
+    kw = dict(restarts=1, seed=1, max_rounds=1, pooled=False)
+    one = optimo.fit_cohort(train, jobs=1, **kw)
+    two = optimo.fit_cohort(train, jobs=2, **kw)
+    np.testing.assert_array_equal(one.population.mean, two.population.mean)
+    for user in train:
+        assert one.models[user].params == two.models[user].params
+
+
 def test_cohort_fit_is_the_same_for_any_number_of_processes(small_cohort):
     kw = dict(restarts=2, seed=1, bins=60, coarse_bins=30, max_rounds=3, pooled=False)
     one = optimo.fit_cohort(small_cohort, jobs=1, **kw)
