@@ -240,9 +240,12 @@ def _figure_6_6(logs: TacticLogs, user: str, path: Path, agent: str = "B") -> No
              label="intervention $i_k$")
     crit = fr["critique"].to_numpy()
     seen = ~np.isnan(crit)
-    colours = np.where(crit[seen] > 0, "tab:blue", np.where(crit[seen] < 0, "tab:red", "grey"))
-    ax0.scatter(t[seen], 0.5 + 0.4 * crit[seen], c=colours, marker="D", s=22, zorder=3,
-                label="critique $c_k$ (+1 / 0 / -1 at top / middle / bottom)")
+    for value, colour, label in ((1.0, "tab:blue", "critique $c_k = +1$ (top)"),
+                                 (0.0, "grey", "critique $c_k = 0$ (middle)"),
+                                 (-1.0, "tab:red", "critique $c_k = -1$ (bottom)")):
+        at = seen & (crit == value)
+        ax0.scatter(t[at], np.full(int(at.sum()), 0.5 + 0.4 * value), color=colour,
+                    marker="D", s=22, zorder=3, label=label)
     ax0.set_yticks([])
     ax0.set_ylim(-0.05, 1.05)
     ax0.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
