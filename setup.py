@@ -27,7 +27,8 @@ setup(
         "threadpoolctl>=3.1",  # one BLAS thread per study task: equal results for any --jobs
     ],
     extras_require={
-        "test": ["pytest>=7", "pytest-xdist>=3.5", "hypothesis>=6", "scikit-posthocs>=0.9", "ruff>=0.17,<0.18"],
+        "test": ["pytest>=7", "pytest-xdist>=3.5", "hypothesis>=6", "scikit-posthocs>=0.9",
+                 "ruff>=0.17,<0.18"],
         # trustseek replicate --scheduler: the same tasks on a Dask cluster
         "dask": ["distributed>=2024.1"],
     },
