@@ -268,7 +268,8 @@ def analyse(logs, out: Path, jobs: int = 1, scheduler: str | None = None,
         fr, ne = ranking
         notes.append(f"Friedman over people on RMSE_f: p = {fr.pvalue:.3g}; Nemenyi CD "
                      f"{ne.cd:.2f}; best mean rank {pd.Series(dict(fr.mean_ranks)).idxmin()}.")
-    short = p.seconds < 60.0 or p.supervisors < 21
+    full = type(p).full()
+    short = p.seconds < full.seconds or p.supervisors < full.supervisors
     for c in comps:
         if c.agrees is False:
             notes.append(f"Disagrees with the thesis: {c.quantity} ({c.source}). "

@@ -30,8 +30,8 @@ psychological process:
   §3.3), the person follows the boundary as they perceive it: the point they aim for is off
   sideways by an error of s.d. ``teleop_error`` metres that wanders with a correlation time of
   ``teleop_memory`` seconds (:class:`~hardware.sim.supervisor.ScriptedSupervisor`'s
-  ``teleop_error``). Steering back after taking over is not affected: the robot's own path
-  shows them where the boundary is.
+  ``teleop_error``). Steering back after taking over is left exact (a modelling choice, not
+  a measurement).
 * **Ratings.** After a block with an agent, the agent's collaborative effort is rated from the
   block's mean trust and how little the person had to steer.
 
