@@ -24,7 +24,10 @@ Generation of one user, in order:
 4. **Trust.** t_0 is uniform on [0, 1] (``prior=None``) or the given value; then
    t_k ~ eq 5.1 given t_{k-1} and (p_k, p_{k-1}) with p_0 := p_1 over the concatenated sessions,
    via :meth:`optimo.cpds.TrustPropagation.sample` (or, for parameters with a reversion rate
-   ``w_tr`` other than 0, :meth:`optimo.cpds.RevertingPropagation.sample`).
+   ``w_tr`` other than 0, :meth:`optimo.cpds.RevertingPropagation.sample`). For parameters whose
+   interventions move trust (``w_ti`` other than 0, :mod:`optimo.advice`) each window draws
+   i_k from S(w_ib + w_it t_{k-1} + w_ie e_k) first and then t_k with the mean moved by
+   w_ti i_k (step 5's draw of i_k is then this one).
 5. **Supervisor.** i_k ~ Bernoulli(S(logit)) of eq 5.2; a critique c_k ~ eq 5.3 in each window
    holding a prompt (prompts at U(5, 10) s gaps from the session start; each answered with
    probability ``answer_rate``; when W exceeds the gap only the first prompt of a window is
@@ -425,13 +428,23 @@ def sample_user(params: Params, *, window_s: float = 3.0, sessions: int = 10,
     # (c) latent trust and the supervisor's observations
     trust = np.empty(n_steps + 1)
     trust[0] = rng.uniform() if prior is None else float(prior)
-    propagation = trust_propagation(params, ev0.p)    # eq 5.1, with reversion if w_tr != 0
-    for k in range(n_steps):
-        trust[k + 1] = float(propagation.sample(trust[k], k, rng))
-    t_now, t_prev = trust[1:], trust[:-1]
     ks = np.arange(n_steps)
-    logit = Intervention(np.full(n_steps, np.nan), ev0.e, params).logit(t_now, t_prev, ks)
-    i = (rng.random(n_steps) < expit(logit)).astype(float)
+    if params.w_ti == 0.0:
+        propagation = trust_propagation(params, ev0.p)   # eq 5.1, with reversion if w_tr != 0
+        for k in range(n_steps):
+            trust[k + 1] = float(propagation.sample(trust[k], k, rng))
+        t_now, t_prev = trust[1:], trust[:-1]
+        logit = Intervention(np.full(n_steps, np.nan), ev0.e, params).logit(t_now, t_prev, ks)
+        i = (rng.random(n_steps) < expit(logit)).astype(float)
+    else:
+        # the intervention moves trust (optimo.advice): i_k from t_{k-1}, then t_k given i_k
+        moves = [trust_propagation(params, ev0.p, None, np.full(n_steps, u)) for u in (0.0, 1.0)]
+        i = np.empty(n_steps)
+        for k in range(n_steps):
+            z = params.w_ib + params.w_it * trust[k] + params.w_ie * ev0.e[k]
+            i[k] = float(rng.random() < expit(z))
+            trust[k + 1] = float(moves[int(i[k])].sample(trust[k], k, rng))
+        t_now, t_prev = trust[1:], trust[:-1]
 
     lp_down, lp_zero, _ = Critique(np.full(n_steps, np.nan), params).log_probs(t_now - t_prev)
     p_down, p_zero = np.exp(lp_down), np.exp(lp_zero)

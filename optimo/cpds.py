@@ -9,6 +9,10 @@ Each class implements one protocol of :mod:`optimo.dbn` and is bound to one evid
   (1 - w_tr) t_{k-1} + w_tb + w_tp p_k + w_td (p_k - p_{k-1}); :func:`trust_propagation` picks
   it when ``w_tr`` is not 0 and eq 5.1 itself otherwise.
 * :class:`Intervention` -- eq 5.2, logistic in (t_k, Δt_k, e_k).
+* Beyond the thesis, ``w_ti`` adds w_ti i_k to the transition's mean (the intervention moves
+  trust); eq 5.2 is then conditioned on t_{k-1} (``w_id = -w_it``, see :mod:`optimo.params`),
+  the network is built only for evidence whose interventions are all observed, and
+  :mod:`optimo.advice` sums hidden ones out.
 * :class:`Critique` -- eq 5.3, two shifted sigmoids of Δt_k with a misclick floor b_c; the
   "unchanged" outcome takes the remaining mass.
 * :class:`Feedback` -- eq 5.4, a Gaussian on f_k around t_k truncated to [0, 1].
@@ -32,8 +36,10 @@ _CRITIQUES = np.array([-1.0, 0.0, 1.0])
 FEEDBACK_GRID = (np.arange(100) + 0.5) / 100
 
 
-def propagation_shift(params: Params, p: np.ndarray, p_prev0: float | None = None) -> np.ndarray:
-    """Mean trust change per step, w_tb + w_tp p_k + w_td (p_k - p_{k-1}) (eq 5.1).
+def propagation_shift(params: Params, p: np.ndarray, p_prev0: float | None = None,
+                      i: np.ndarray | None = None) -> np.ndarray:
+    """Mean trust change per step, w_tb + w_tp p_k + w_td (p_k - p_{k-1}) (eq 5.1), plus
+    w_ti i_k for the interventions ``i`` when ``params.w_ti`` is not 0.
 
     The step before the first one repeats the first performance (p_0 := p_1) unless
     ``p_prev0`` carries the performance of an earlier, already filtered window.
@@ -42,16 +48,25 @@ def propagation_shift(params: Params, p: np.ndarray, p_prev0: float | None = Non
     if p.size == 0:
         return p.copy()
     prev = np.concatenate([[p[0] if p_prev0 is None else p_prev0], p[:-1]])
-    return mean_shift(params, p, prev)
+    return mean_shift(params, p, prev, i)
 
 
-def mean_shift(params: Params, p: np.ndarray, p_prev: np.ndarray) -> np.ndarray:
-    """w_tb + w_tp p_k + w_td (p_k - p_{k-1}) for given performances (eq 5.1).
+def mean_shift(params: Params, p: np.ndarray, p_prev: np.ndarray,
+               i: np.ndarray | None = None) -> np.ndarray:
+    """w_tb + w_tp p_k + w_td (p_k - p_{k-1}) (+ w_ti i_k) for given inputs (eq 5.1).
 
     ``params`` may be anything with the weights as attributes, arrays included (the batched
-    likelihood passes one column per restart).
+    likelihood passes one column per restart). The intervention term is added only where
+    ``params`` has a ``w_ti`` other than 0, and then every ``i`` must be observed.
     """
-    return params.w_tb + params.w_tp * p + params.w_td * (p - p_prev)
+    shift = params.w_tb + params.w_tp * p + params.w_td * (p - p_prev)
+    w_ti = getattr(params, "w_ti", 0.0)
+    if np.any(np.asarray(w_ti) != 0.0):
+        if i is None or np.isnan(i).any():
+            raise ValueError("with w_ti != 0 the transition needs every intervention observed; "
+                             "hidden interventions are summed out by optimo.advice")
+        shift = shift + w_ti * np.asarray(i, dtype=float)
+    return shift
 
 
 def intervention_logit(params: Params, t, dt, e) -> np.ndarray:
@@ -283,10 +298,12 @@ def _log_bin_masses(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return out
 
 
-def trust_propagation(params: Params, p: np.ndarray, p_prev0: float | None = None):
-    """The transition CPD for performances ``p``: eq 5.1 (:class:`TrustPropagation`) when
-    ``params.w_tr`` is 0, else :class:`RevertingPropagation`."""
-    shift = propagation_shift(params, p, p_prev0)
+def trust_propagation(params: Params, p: np.ndarray, p_prev0: float | None = None,
+                      i: np.ndarray | None = None):
+    """The transition CPD for performances ``p`` (and interventions ``i``, which it takes when
+    ``params.w_ti`` is not 0): eq 5.1 (:class:`TrustPropagation`) when ``params.w_tr`` is 0,
+    else :class:`RevertingPropagation`."""
+    shift = propagation_shift(params, p, p_prev0, i)
     if params.w_tr == 0.0:
         return TrustPropagation(shift, params.sigma_t)
     return RevertingPropagation(shift, params.sigma_t, params.w_tr)
@@ -410,7 +427,7 @@ def build_network(params: Params, ev: Evidence, p_prev0: float | None = None):
     """The OPTIMo network (Fig. 5-1) for evidence ``ev`` under parameters ``params``."""
     from .dbn import Network
 
-    transition = trust_propagation(params, ev.p, p_prev0)
+    transition = trust_propagation(params, ev.p, p_prev0, ev.i)
     return Network(transition, (
         Intervention(ev.i, ev.e, params),
         Critique(ev.c, params),

@@ -254,8 +254,8 @@ def _fit_critique(dt, c, params, prior_sd):
 
 
 def loglik_gradient(seqs: Sequence[Evidence], params: Params, backend: HistogramBackend,
-                    prior=None, noise: bool = False,
-                    reversion: bool = False) -> tuple[float, np.ndarray]:
+                    prior=None, noise: bool = False, reversion: bool = False,
+                    advice: bool = False) -> tuple[float, np.ndarray]:
     """Observed-data log-likelihood and its gradient with respect to Θ (in PERSONAL order).
 
     By Fisher's identity the gradient of log P(evidence | Θ) equals the expected gradient of
@@ -266,11 +266,18 @@ def loglik_gradient(seqs: Sequence[Evidence], params: Params, backend: Histogram
     normalisers, eq 5.1) and d/d sigma_f (the truncated-normal feedback density, eq 5.4). With
     ``reversion`` it has both of those and a thirteenth, d/d w_tr (the reverting transition of
     :class:`optimo.cpds.RevertingPropagation`, whose mean moves by -t_{k-1} per unit of w_tr).
+    With ``advice`` it has all of those and a fourteenth, d/d w_ti (the intervention's trust
+    change, :mod:`optimo.advice`, whose mean moves by i_k per unit of w_ti); every intervention
+    must then be observed.
     """
+    if advice:
+        reversion = True
     if reversion:
         noise = True
+    advised = advice or params.w_ti != 0.0
     total = 0.0
-    grad = np.zeros(len(PERSONAL) + (2 if noise else 0) + (1 if reversion else 0))
+    grad = np.zeros(len(PERSONAL) + (2 if noise else 0) + (1 if reversion else 0)
+                    + (1 if advice else 0))
     centres, B = backend.centres, backend.bins
     span = 2 * B - 1                      # bin differences d = b - j lie in [-(B-1), B-1]
     for s in seqs:
@@ -282,9 +289,12 @@ def loglik_gradient(seqs: Sequence[Evidence], params: Params, backend: Histogram
         # through (shift, d), the normaliser through (shift, j)
         p_prev = np.concatenate([[s.p[0] if prior is None or prior.p is None else prior.p],
                                  s.p[:-1]])
-        inputs, cfg = np.unique(np.stack([s.p, p_prev], axis=1), axis=0, return_inverse=True)
+        # the transition's inputs: (p_k, p_{k-1}), and i_k where it moves trust
+        columns = [s.p, p_prev] + ([s.i] if advised else [])
+        inputs, cfg = np.unique(np.stack(columns, axis=1), axis=0, return_inverse=True)
         cfg = cfg.reshape(-1)
-        shift = mean_shift(params, inputs[:, 0], inputs[:, 1])
+        shift = mean_shift(params, inputs[:, 0], inputs[:, 1],
+                           inputs[:, 2] if advised else None)
         sigma = params.sigma_t
         n_cfg = len(inputs)
         if reversion or params.w_tr != 0.0:
@@ -321,6 +331,8 @@ def loglik_gradient(seqs: Sequence[Evidence], params: Params, backend: Histogram
         if noise:
             grad[11] += _feedback_sigma_slope(s, k, b, w, centres, params.sigma_f)
         grad[0:3] += np.stack([np.ones(n_cfg), inputs[:, 0], inputs[:, 0] - inputs[:, 1]]) @ g_cfg
+        if advice:
+            grad[13] += inputs[:, 2] @ g_cfg
         # eq 5.2 depends on the pair through (i, e, b, d); d log S(+-z) / dz = +-S(-+z)
         seen = ~np.isnan(s.i[k])
         if seen.any():

@@ -107,8 +107,15 @@ class Objective:
         The reversion rate (:class:`optimo.cpds.RevertingPropagation`): fixed, or the starting
         value if ``fit_reversion``.
     fit_reversion : bool
-        Whether w_tr is estimated with Θ. Points then have all 13 coordinates of
+        Whether w_tr is estimated with Θ. Points then have the first 13 coordinates of
         :data:`~optimo.population.NAMES` (fixed noise scales pinned by their bounds).
+    w_ti, fit_advice : float, bool
+        The intervention's trust change (:mod:`optimo.advice`), fixed or the starting value,
+        and whether it is estimated with Θ (points then have all 14 coordinates). With
+        ``w_ti`` fitted or not 0, ``w_id`` is tied to ``-w_it`` (the intervention likelihood
+        on t_{k-1}; its coordinate is pinned and the gradient in w_it takes both terms), and
+        the likelihood runs on the exact engine, which alone has the intervention in the
+        transition.
 
     The banded engine relies on the transition's bin mass depending on the bin difference
     alone, which mean reversion breaks; a reverting objective therefore runs on the dense
@@ -119,26 +126,40 @@ class Objective:
     def __init__(self, seqs: Sequence[Evidence], bins: int, sigma_t: float, sigma_f: float,
                  prior, population: Population | None, prior_sd: dict[str, float],
                  fit_noise: tuple[bool, bool] = (False, False), engine: str = "auto",
-                 w_tr: float = 0.0, fit_reversion: bool = False):
+                 w_tr: float = 0.0, fit_reversion: bool = False, w_ti: float = 0.0,
+                 fit_advice: bool = False):
         self.seqs, self.prior = list(seqs), prior
         self._reports = int(sum(np.count_nonzero(~np.isnan(x.f)) for x in self.seqs))
-        self.template = Params(sigma_t=sigma_t, sigma_f=sigma_f, w_tr=w_tr)
+        self.template = Params(sigma_t=sigma_t, sigma_f=sigma_f, w_tr=w_tr, w_ti=w_ti)
         self.population = population
         self.prior_sd = np.array([prior_sd.get(n, np.inf) for n in PERSONAL])
         self.fit_noise = (bool(fit_noise[0]), bool(fit_noise[1]))
         self.fit_reversion = bool(fit_reversion)
-        self.size = (len(NAMES) if self.fit_reversion
+        self.fit_advice = bool(fit_advice)
+        self.size = (len(NAMES) if self.fit_advice else len(PERSONAL) + 3 if self.fit_reversion
                      else len(PERSONAL) + 2 if any(self.fit_noise) else len(PERSONAL))
         self.free = np.array([True] * len(PERSONAL) + list(self.fit_noise)
-                             + [self.fit_reversion])[:self.size]
+                             + [self.fit_reversion, self.fit_advice])[:self.size]
+        #: whether the intervention enters the transition (w_ti fitted or not 0): w_id = -w_it
+        self.advised = self.fit_advice or self.template.w_ti != 0.0
+        if self.advised:
+            self.free[PERSONAL.index("w_id")] = False
         #: whether the likelihood has the reverting transition (w_tr fitted or not 0)
         self.reverting = self.fit_reversion or self.template.w_tr != 0.0
         if engine not in ("auto", "banded", "dense", "exact"):
             raise ValueError(f"engine must be 'auto', 'banded', 'dense' or 'exact', got "
                              f"{engine!r}")
+        if self.advised and engine not in ("auto", "exact"):
+            raise ValueError("only the exact engine has the intervention in the transition "
+                             "(w_ti); use engine='exact' or 'auto'")
+        if self.advised and any(np.isnan(x.i).any() for x in self.seqs):
+            raise ValueError("a fit with w_ti needs every intervention observed; the "
+                             "evidence has gaps in i")
         if engine == "auto":
             short = len(self.seqs) >= 8 and np.mean([len(x) for x in self.seqs]) <= 20
-            if self.reverting:
+            if self.advised:
+                engine = "exact"
+            elif self.reverting:
                 engine = "dense" if short else "exact"
             else:
                 engine = "dense" if any(self.fit_noise) or short else "banded"
@@ -172,18 +193,21 @@ class Objective:
     def point(self, params: Params) -> np.ndarray:
         """The natural coordinates of ``params`` (its noise scales and reversion rate included
         if the points have them)."""
-        theta = np.concatenate([params.vector(), [params.sigma_t, params.sigma_f, params.w_tr]])
+        theta = np.concatenate([params.vector(), [params.sigma_t, params.sigma_f, params.w_tr,
+                                                  params.w_ti]])
         return to_natural(theta[:self.size])
 
     def params(self, u: np.ndarray) -> Params:
         """The parameters at natural point ``u``; those the objective keeps fixed are the
         template's exactly (not their round trip through the natural scale)."""
         theta = from_natural(u)
-        params = self.template.with_vector(theta[:len(PERSONAL)])
-        for j, name in enumerate(("sigma_t", "sigma_f", "w_tr")):
-            if self.size > len(PERSONAL) + j and self.free[len(PERSONAL) + j]:
-                params = params.replace(**{name: float(theta[len(PERSONAL) + j])})
-        return params
+        extra = {name: float(theta[len(PERSONAL) + j])
+                 for j, name in enumerate(("sigma_t", "sigma_f", "w_tr", "w_ti"))
+                 if self.size > len(PERSONAL) + j and self.free[len(PERSONAL) + j]}
+        values = dict(zip(PERSONAL, theta[:len(PERSONAL)].tolist()))
+        if self.advised:
+            values["w_id"] = -values["w_it"]
+        return self.template.replace(**values, **extra)
 
     def _rows(self, thetas: np.ndarray) -> np.ndarray:
         """The dense engine's parameter rows of points' parameters (R, size): Θ and the noise
@@ -249,6 +273,9 @@ class Objective:
                 ll[n], grad[n] = estimate[n], 0.0
             else:
                 ll[n], grad[n] = self._exact_point(us[n], floor - lp[n])
+        if self.advised:     # w_id = -w_it: the likelihood moves with w_it through both
+            it, id_ = PERSONAL.index("w_it"), PERSONAL.index("w_id")
+            grad[:, it] -= grad[:, id_]
         grad_u = np.where(self.free, grad * jacobian(us), 0.0)
         return ll + lp, grad_u + glp, ll
 
@@ -277,7 +304,8 @@ class Objective:
                     return ll, np.zeros(self.size)
             ll, grad = loglik_gradient(self.seqs, params, self._exact, self.prior,
                                        noise=self.size > len(PERSONAL),
-                                       reversion=self.size > len(PERSONAL) + 2)
+                                       reversion=self.size > len(PERSONAL) + 2,
+                                       advice=self.size > len(PERSONAL) + 3)
         except ValueError:   # evidence impossible under these parameters
             return -math.inf, np.zeros(self.size)
         except FloatingPointError as exc:   # beyond what doubles hold; a point to step back from
@@ -293,7 +321,7 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         tol_theta: float = 1e-3, tol_loglik: float = 1e-6, max_ml_iter: int = 400,
         prior_sd: dict[str, float] | None = None, prior=None, bins: int = 300,
         coarse_bins: int | None = 60, refine: int = 2, engine: str = "auto",
-        w_tr: float | str | None = None) -> OPTIMo:
+        w_tr: float | str | None = None, w_ti: float | str | None = None) -> OPTIMo:
     """Personalise OPTIMo to one user's evidence (or to a pooled group) under a population.
 
     Parameters
@@ -327,6 +355,13 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         Θ, under the population's distribution of it (the default's: centred on 0, with the
         spread 1 - exp(-W / 30 s); see :mod:`optimo.population`). A fit with reversion runs on
         the dense likelihood engine.
+    w_ti : float or "fit", optional
+        The trust change of a window with an intervention (:mod:`optimo.advice`; not in the
+        thesis): the intervention then moves trust as well as revealing it, and its likelihood
+        (eq 5.2) is conditioned on t_{k-1}, ``w_id = -w_it``. Omitted, it is the population's
+        (0 for the default population); ``"fit"`` estimates it under the population's
+        distribution of it (the default's: centred on 0 with the spread 0.05). Such a fit runs
+        on the exact engine, by ``method="ml"``, and needs every intervention observed.
     backend : belief backend, optional
         Backend of the returned model (``HistogramBackend(bins)`` by default). The fit itself
         always computes exact histogram likelihoods on ``bins`` bins.
@@ -376,6 +411,10 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
     fit_noise = (sigma_t == "fit", sigma_f == "fit")
     pop, window_s, sigma_t, sigma_f = resolve_population(population, window_s, sigma_t, sigma_f)
     fit_reversion, w_tr = resolve_reversion(w_tr, pop)
+    fit_advice, w_ti = resolve_advice(w_ti, pop)
+    if method != "ml" and (fit_advice or w_ti != 0.0):
+        raise ValueError("a model with the intervention in the transition (w_ti) is fitted "
+                         "by method='ml' only")
     if method == "hard" and isinstance(population, Population):
         raise ValueError("hard EM takes no population; use method='ml' or 'hard+ml'")
     if method != "ml" and any(fit_noise):
@@ -390,18 +429,19 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
     for n, p in enumerate(init):
         fixed = [(getattr(p, name), value) for name, value, free in
                  (("sigma_t", sigma_t, fit_noise[0]), ("sigma_f", sigma_f, fit_noise[1]),
-                  ("w_tr", w_tr, fit_reversion))
+                  ("w_tr", w_tr, fit_reversion), ("w_ti", w_ti, fit_advice))
                  if not free] if isinstance(p, Params) else [(None, 0)]
         if any(a != b for a, b in fixed):
             raise ValueError(f"init[{n}] must be Params with the fit's fixed sigma_t={sigma_t}, "
-                             f"sigma_f={sigma_f} and w_tr={w_tr} (those not fitted)")
+                             f"sigma_f={sigma_f}, w_tr={w_tr} and w_ti={w_ti} (those not "
+                             f"fitted)")
     backend = HistogramBackend(bins=bins) if backend is None else backend
     rng = np.random.default_rng(seed)
     seeding = pop if pop is not None else default_population(window_s or 3.0, sigma_t, sigma_f)
     staged = method != "hard" and coarse_bins is not None and coarse_bins < bins
     objective = Objective(seqs, coarse_bins if staged else bins, sigma_t, sigma_f, prior,
                           None if method == "hard" else pop, prior_sd, fit_noise, engine,
-                          w_tr, fit_reversion)
+                          w_tr, fit_reversion, w_ti, fit_advice)
     lo, hi = objective.bounds()
     starts = [objective.point(p) for p in init]
     starts += [np.clip(u, lo, hi) for u in seeding.sample(rng, restarts, objective.size)]
@@ -458,6 +498,7 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         "on_bounds": on_bounds(best.u, objective.free),
         "noise_fitted": [name for name, free in zip(("sigma_t", "sigma_f"), fit_noise) if free],
         "w_tr_fitted": fit_reversion,
+        "w_ti_fitted": fit_advice,
         "engine": objective.engine,
         "seconds": time.perf_counter() - began,
         "prior_sd": prior_sd,
@@ -509,18 +550,28 @@ def resolve_reversion(w_tr, population: Population | None) -> tuple[bool, float]
     None is the population's (0 without one: the thesis's transition); ``"fit"`` starts from
     it; a number in [0, 1] is taken as it is.
     """
-    base = 0.0 if population is None else population.w_tr
-    if w_tr is None:
+    return _resolve_extra("w_tr", w_tr, population)
+
+
+def resolve_advice(w_ti, population: Population | None) -> tuple[bool, float]:
+    """Whether a fit estimates the intervention's trust change, and its fixed or starting value
+    (as :func:`resolve_reversion`; bounds [-1, 1])."""
+    return _resolve_extra("w_ti", w_ti, population)
+
+
+def _resolve_extra(name: str, value, population: Population | None) -> tuple[bool, float]:
+    base = 0.0 if population is None else getattr(population, name)
+    if value is None:
         return False, base
-    if isinstance(w_tr, str):
-        if w_tr != "fit":
-            raise ValueError(f"w_tr must be a number in [0, 1] or 'fit', got {w_tr!r}")
+    lo, hi = BOUNDS[name]
+    if isinstance(value, str):
+        if value != "fit":
+            raise ValueError(f"{name} must be a number in [{lo}, {hi}] or 'fit', got {value!r}")
         return True, base
-    lo, hi = BOUNDS["w_tr"]
-    if (isinstance(w_tr, bool) or not isinstance(w_tr, (int, float, np.floating))
-            or not lo <= w_tr <= hi):
-        raise ValueError(f"w_tr must be a number in [{lo}, {hi}] or 'fit', got {w_tr!r}")
-    return False, float(w_tr)
+    if (isinstance(value, bool) or not isinstance(value, (int, float, np.floating))
+            or not lo <= value <= hi):
+        raise ValueError(f"{name} must be a number in [{lo}, {hi}] or 'fit', got {value!r}")
+    return False, float(value)
 
 
 def on_bounds(u: np.ndarray, free: np.ndarray | None = None,
@@ -643,4 +694,5 @@ def _ascend(request, run: Climb, max_iter: int, bounds, patience: int = 40,
                  tuple(history))
 
 
-__all__ = ["Climb", "Objective", "climb", "fit", "resolve_population", "resolve_reversion"]
+__all__ = ["Climb", "Objective", "climb", "fit", "resolve_advice", "resolve_population",
+           "resolve_reversion"]

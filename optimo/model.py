@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import advice
 from .beliefs import Belief, BeliefResult, Prediction
 from .cpds import FEEDBACK_GRID, Feedback, build_network
 from .evidence import Evidence
@@ -21,9 +22,10 @@ from .params import PERSONAL, Params
 
 FORMAT = "optimo-model"
 #: A model with a reversion rate (``w_tr`` != 0) is written as version 2, with ``w_tr`` in
-#: ``theta``; one without is written as before, version 1, which readers of earlier releases
-#: still take. Both are read.
-FORMAT_VERSION = 2
+#: ``theta``; one whose interventions move trust (``w_ti`` != 0) as version 3, with ``w_ti``
+#: there too; one with neither as before, version 1, which readers of earlier releases still
+#: take. All three are read.
+FORMAT_VERSION = 3
 TARGETS = ("i", "c", "f")
 
 
@@ -96,8 +98,9 @@ class OPTIMo:
 
     def __repr__(self) -> str:
         theta = ", ".join(f"{n}={getattr(self.params, n):.4g}" for n in PERSONAL)
-        if self.params.w_tr != 0.0:
-            theta += f", w_tr={self.params.w_tr:.4g}"
+        for name in ("w_tr", "w_ti"):
+            if getattr(self.params, name) != 0.0:
+                theta += f", {name}={getattr(self.params, name):.4g}"
         return f"OPTIMo({theta}; backend={self.backend!r})"
 
     # inference ------------------------------------------------------------------------------
@@ -116,13 +119,21 @@ class OPTIMo:
         """Filtered beliefs bel_f(t_k) for k = 1..K (eq 5.6): step k sees evidence up to k."""
         self._nonempty(ev)
         prior = as_belief(prior)
+        if advice.needed(self.params, ev):
+            return self._tag(advice.filter(self.params, ev, self._grid_bins(), prior), ev)
         return self._tag(self.backend.filter(self.network(ev, prior), prior), ev)
 
     def smooth(self, ev: Evidence, prior: Belief | None = None) -> BeliefResult:
         """Smoothed beliefs bel_s(t_k) for k = 1..K (eq 5.7): every step sees all evidence."""
         self._nonempty(ev)
         prior = as_belief(prior)
+        if advice.needed(self.params, ev):
+            return self._tag(advice.smooth(self.params, ev, self._grid_bins(), prior), ev)
         return self._tag(self.backend.smooth(self.network(ev, prior), prior), ev)
+
+    def _grid_bins(self) -> int:
+        """Bins of the full-grid path of :mod:`optimo.advice` (the histogram's, else 300)."""
+        return int(getattr(self.backend, "bins", 300))
 
     def predict(self, ev: Evidence, target: str, prior: Belief | None = None) -> Prediction:
         """Predictive distribution of ``target`` ("i", "c" or "f") per step (eq 5.8).
@@ -135,7 +146,10 @@ class OPTIMo:
             raise ValueError(f"target must be one of {TARGETS}, got {target!r}")
         self._nonempty(ev)
         prior = as_belief(prior)
-        pred = self.backend.predict(self.network(ev, prior), target, prior)
+        if advice.needed(self.params, ev, target):
+            pred = advice.predict(self.params, ev, target, self._grid_bins(), prior)
+        else:
+            pred = self.backend.predict(self.network(ev, prior), target, prior)
         if target == "i":
             pred = dataclasses.replace(pred, probs=pred.probs[:, 1].copy())
         return pred
@@ -165,11 +179,13 @@ class OPTIMo:
 
     def to_dict(self) -> dict:
         theta = {n: getattr(self.params, n) for n in PERSONAL}
-        if self.params.w_tr != 0.0:
-            theta["w_tr"] = self.params.w_tr
+        version = 3 if self.params.w_ti != 0.0 else 2 if self.params.w_tr != 0.0 else 1
+        for name in ("w_tr", "w_ti"):
+            if getattr(self.params, name) != 0.0:
+                theta[name] = getattr(self.params, name)
         return {
             "format": FORMAT,
-            "version": FORMAT_VERSION if self.params.w_tr != 0.0 else 1,
+            "version": version,
             "theta": theta,
             "sigma_t": self.params.sigma_t,
             "sigma_f": self.params.sigma_f,
@@ -190,15 +206,18 @@ class OPTIMo:
 
     @classmethod
     def from_dict(cls, data: dict) -> OPTIMo:
-        check_format(data, FORMAT, (1, FORMAT_VERSION))
+        check_format(data, FORMAT, tuple(range(1, FORMAT_VERSION + 1)))
         theta = data["theta"]
         missing = [n for n in PERSONAL if n not in theta]
         if missing:
             raise ValueError(f"theta lacks {missing}")
-        if data["version"] == 1 and "w_tr" in theta:
-            raise ValueError("theta has w_tr, which format version 1 does not")
+        for name, since in (("w_tr", 2), ("w_ti", 3)):
+            if data["version"] < since and name in theta:
+                raise ValueError(f"theta has {name}, which format version {data['version']} "
+                                 f"does not")
         params = Params(**{n: theta[n] for n in PERSONAL}, sigma_t=data["sigma_t"],
-                        sigma_f=data["sigma_f"], w_tr=theta.get("w_tr", 0.0))
+                        sigma_f=data["sigma_f"], w_tr=theta.get("w_tr", 0.0),
+                        w_ti=theta.get("w_ti", 0.0))
         window = data.get("window_s")
         if window is not None and not (isinstance(window, (int, float)) and window > 0):
             raise ValueError(f"window_s must be a positive number or null, got {window!r}")

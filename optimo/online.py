@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from . import advice
 from .beliefs import Belief, moments
 from .evidence import Evidence
 from .histogram import HistogramBackend, Stepper
@@ -81,7 +82,14 @@ class OnlineEstimator:
             self.belief = result.last
             self.loglik += result.loglik
             return float(result.mean[0]), float(result.std[0])
-        alpha, loglik = self._stepper.step(self.model.network(ev, self.belief))
+        if advice.needed(self.model.params, ev):
+            # a hidden intervention that moves trust: one step of the full-grid path
+            result = advice.filter(self.model.params, ev, self._stepper.backend.bins,
+                                   self.belief)
+            alpha, loglik = result.probs[-1], result.loglik
+            self._stepper.alpha = alpha
+        else:
+            alpha, loglik = self._stepper.step(self.model.network(ev, self.belief))
         self.loglik += loglik
         if self._kept is not None:
             self._kept.append((p, i, e, c, f))

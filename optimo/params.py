@@ -16,6 +16,16 @@ level (mean reversion, :class:`optimo.cpds.RevertingPropagation`). The mean of e
 transition exactly; like the noise scales it is outside the vector Θ of :data:`PERSONAL` and is
 fitted only when asked (``optimo.fit(..., w_tr="fit")``).
 
+``w_ti`` is not in the thesis either: the trust change a window brings when the supervisor
+intervenes in it (overrides the robot, or does not take its advice), added to the mean of
+eq 5.1: (1 - w_tr) t_{k-1} + w_tb + w_tp p_k + w_td Δp_k + w_ti i_k. The intervention then
+shapes trust instead of only revealing it, so i_k must not also depend on t_k (that would be
+a cycle i_k -> t_k -> i_k): with ``w_ti`` != 0 the intervention likelihood of eq 5.2 is
+conditioned on t_{k-1} alone, S(w_ib + w_it t_{k-1} + w_ie e_k), which is eq 5.2 with
+``w_id = -w_it`` (then w_it t_k + w_id (t_k - t_{k-1}) = w_it t_{k-1}), and construction
+insists on it. Default 0, the thesis's model; fitted only when asked
+(``optimo.fit(..., w_ti="fit")``). See :mod:`optimo.advice`.
+
 The bounds keep every CPD a valid distribution: ``b_c`` in [0, 1/3] and ``o_c, k_c >= 0`` make
 P(c = 0) >= 0 in eq 5.3. The weight bounds are wide enough for the extreme values of Table 5-1
 (``w_id = -9887``, ``k_c = 1277``).
@@ -45,16 +55,20 @@ BOUNDS: dict[str, tuple[float, float]] = {
     "b_c": (0.0, 1.0 / 3.0),
     # reversion rate: 0 is the thesis's random walk with drift, 1 forgets t_{k-1} entirely
     "w_tr": (0.0, 1.0),
+    # trust change in a window with an intervention (a transition input, not in the thesis)
+    "w_ti": (-1.0, 1.0),
 }
 
 
 @dataclass(frozen=True)
 class Params:
-    """Personalised parameters Θ, the noise scales ``sigma_t`` and ``sigma_f``, and the trust
-    reversion rate ``w_tr`` (0, the thesis's transition, unless set).
+    """Personalised parameters Θ, the noise scales ``sigma_t`` and ``sigma_f``, the trust
+    reversion rate ``w_tr`` and the intervention's trust change ``w_ti`` (both 0, the thesis's
+    transition, unless set).
 
     Construction validates every value against :data:`BOUNDS` and raises ``ValueError`` naming
-    the parameter at fault.
+    the parameter at fault; with ``w_ti`` != 0 it also requires ``w_id == -w_it`` (the
+    intervention likelihood on t_{k-1}; see the module docstring).
     """
 
     w_tb: float = 0.0
@@ -70,6 +84,7 @@ class Params:
     sigma_t: float = 0.005
     sigma_f: float = 0.1
     w_tr: float = 0.0
+    w_ti: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -90,6 +105,15 @@ class Params:
         for name in ("sigma_t", "sigma_f"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"parameter {name} must be > 0, got {getattr(self, name)}")
+        if self.w_ti != 0.0 and self.w_id != -self.w_it:
+            raise ValueError(f"w_ti={self.w_ti} makes the intervention a cause of trust, so its "
+                             f"likelihood must be conditioned on t_(k-1) alone: w_id must be "
+                             f"-w_it = {-self.w_it}, got {self.w_id}")
+
+    @property
+    def advised(self) -> bool:
+        """Whether the intervention enters the transition (``w_ti`` != 0)."""
+        return self.w_ti != 0.0
 
     def vector(self) -> np.ndarray:
         """Θ as a float64 vector in :data:`PERSONAL` order."""
@@ -103,11 +127,15 @@ class Params:
         return self.replace(**dict(zip(PERSONAL, theta.tolist())))
 
     def replace(self, **changes: float) -> Params:
-        """A copy with the named fields changed."""
+        """A copy with the named fields changed (with ``w_ti`` != 0 and ``w_it`` changed but
+        not ``w_id``, ``w_id`` follows as -w_it)."""
         unknown = set(changes) - {f.name for f in fields(self)}
         if unknown:
             raise ValueError(f"unknown parameter(s): {sorted(unknown)}")
-        return Params(**{**asdict(self), **changes})
+        new = {**asdict(self), **changes}
+        if new["w_ti"] != 0.0 and "w_it" in changes and "w_id" not in changes:
+            new["w_id"] = -float(new["w_it"])
+        return Params(**new)
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)

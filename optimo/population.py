@@ -21,7 +21,9 @@ is a sensible description of a group of people, and on which the fits climb:
 * noise scales ``sigma_t, sigma_f`` (eqs 5.1, 5.4), when they are fitted: u = log(sigma);
 * the trust reversion rate ``w_tr`` in [0, 1] (:class:`optimo.cpds.RevertingPropagation`), when
   it is fitted: linear, u = w_tr / 0.01, so that 0 (the thesis's transition) is a point of the
-  scale, not its end at infinity as on a log or logit scale; its bounds [0, 100] keep it a rate.
+  scale, not its end at infinity as on a log or logit scale; its bounds [0, 100] keep it a rate;
+* the intervention's trust change ``w_ti`` in [-1, 1] (:mod:`optimo.advice`), when it is
+  fitted: linear, u = w_ti / 0.01, for the same reason.
 
 A :class:`Population` is a mean and a standard deviation per natural coordinate (independent
 coordinates), the window length W it describes, and the noise scales and reversion rate its users
@@ -52,7 +54,11 @@ from evaluation data:
   trust that forgets its past within a few seconds (w_tr near 1 for 3-s windows, the trust
   report then following the last window's performance alone) is improbable. The time constant,
   not the rate, is what carries over between window lengths; for windows of a minute or more
-  the rate is left almost free (0.86 at W = 60 s).
+  the rate is left almost free (0.86 at W = 60 s);
+* when the intervention's trust change is fitted, it is centred on 0 (the thesis's model, where
+  an intervention only reveals trust) with the standard deviation 0.05 whatever the window: a
+  chosen scale, under which a change of 0.1 per intervening window lies at two standard
+  deviations.
 
 Trust moves per unit time, so for a window of W seconds the drift weights and o_c are multiplied
 by W / 3 and w_id and k_c divided by it (a change over a longer window is larger).
@@ -72,16 +78,21 @@ from .files import check_format, read_json, write_json
 from .params import BOUNDS, PERSONAL, Params
 
 FORMAT = "optimo-population"
-#: Version 2 added the reversion coordinate ``w_tr``; files of version 1 (12 coordinates) are
-#: read with the default population's prior for it.
-FORMAT_VERSION = 2
+#: Version 2 added the reversion coordinate ``w_tr``, version 3 the intervention's trust change
+#: ``w_ti``; files of versions 1 and 2 (12 and 13 coordinates) are read with the default
+#: population's prior for the coordinates they lack.
+FORMAT_VERSION = 3
 #: The noise scales, which a fit may estimate alongside Θ (in this order after PERSONAL).
 NOISE = ("sigma_t", "sigma_f")
 #: The trust reversion rate, which a fit may estimate too (after the noise scales).
 REVERSION = ("w_tr",)
-NAMES = PERSONAL + NOISE + REVERSION
+#: The intervention's trust change (:mod:`optimo.advice`), which a fit may estimate too (last).
+ADVICE = ("w_ti",)
+NAMES = PERSONAL + NOISE + REVERSION + ADVICE
 #: Relaxation time (s) whose per-window rate is the default prior's spread of w_tr.
 REVERSION_TIME_S = 30.0
+#: The default prior's spread of w_ti: the trust change of a window with an intervention.
+ADVICE_SD = 0.05
 
 # (kind, reference scale) of each coordinate's natural transform
 _KIND = {
@@ -89,6 +100,7 @@ _KIND = {
     "w_ib": ("asinh", 1.0), "w_it": ("asinh", 1.0), "w_id": ("asinh", 10.0),
     "w_ie": ("asinh", 1.0), "o_c": ("log", 1.0), "k_c": ("log", 1.0), "b_c": ("logit3", 1.0),
     "sigma_t": ("log", 1.0), "sigma_f": ("log", 1.0), "w_tr": ("linear", 1e-2),
+    "w_ti": ("linear", 1e-2),
 }
 #: Smallest positive values of the log-scaled parameters a fit may reach (0 is approached, not
 #: met). A fitted sigma_t stays above a third of a bin at B = 300, a fitted sigma_f above the
@@ -105,7 +117,7 @@ _THETA_HI = np.array([BOUNDS.get(n, (None, _CEIL.get(n)))[1] for n in NAMES])
 
 
 def to_natural(theta: np.ndarray) -> np.ndarray:
-    """Parameters (..., n) in :data:`NAMES` order (n = 10, 12 or 13) on their natural scale."""
+    """Parameters (..., n) in :data:`NAMES` order (n = 10, 12, 13 or 14) on their natural scale."""
     theta = np.asarray(theta, dtype=float)
     n = theta.shape[-1]
     kind, ref = _KINDS[:n], _REF[:n]
@@ -167,11 +179,11 @@ class Population:
 
     Attributes
     ----------
-    mean, sd : (13,) float arrays
+    mean, sd : (14,) float arrays
         Mean and standard deviation of each natural coordinate, in :data:`NAMES` order
-        (the ten of :data:`~optimo.PERSONAL`, then ``sigma_t``, ``sigma_f`` and ``w_tr``).
-        Arrays of 12 (without ``w_tr``, as before it existed) get the default population's
-        prior of ``w_tr`` for the window appended.
+        (the ten of :data:`~optimo.PERSONAL`, then ``sigma_t``, ``sigma_f``, ``w_tr`` and
+        ``w_ti``). Arrays of 12 or 13 (as before ``w_tr`` and ``w_ti`` existed) get the default
+        population's priors of the missing coordinates for the window appended.
     window_s : float
         Window length W (seconds) the population describes.
     sigma_t, sigma_f : float
@@ -185,6 +197,9 @@ class Population:
     w_tr : float
         The reversion rate its users share (used whenever a fit keeps it fixed); 0, the
         thesis's transition, by default.
+    w_ti : float
+        The intervention's trust change its users share (used whenever a fit keeps it fixed);
+        0, the thesis's model, by default.
     """
 
     mean: np.ndarray
@@ -196,6 +211,7 @@ class Population:
     source: str = "custom"
     summary: dict = field(default_factory=dict)
     w_tr: float = 0.0
+    w_ti: float = 0.0
 
     def __post_init__(self) -> None:
         w = self.window_s
@@ -203,10 +219,11 @@ class Population:
             extra = reversion_prior(float(w))
         else:
             extra = (0.0, 1.0)     # the window check below names the problem
+        extras = {len(NAMES) - 2: [extra, advice_prior()], len(NAMES) - 1: [advice_prior()]}
         for n, name in enumerate(("mean", "sd")):
             arr = np.array(getattr(self, name), dtype=float)
-            if arr.shape == (len(NAMES) - 1,):
-                arr = np.append(arr, extra[n])
+            if arr.ndim == 1 and arr.shape[0] in extras:
+                arr = np.append(arr, [x[n] for x in extras[arr.shape[0]]])
             if arr.shape != (len(NAMES),) or not np.all(np.isfinite(arr)):
                 raise ValueError(f"population {name} must be {len(NAMES)} finite numbers (one "
                                  f"per parameter of {NAMES}), got {arr!r}")
@@ -227,15 +244,23 @@ class Population:
             raise ValueError(f"population w_tr must be a number in [{lo}, {hi}], "
                              f"got {self.w_tr!r}")
         object.__setattr__(self, "w_tr", float(self.w_tr))
+        lo, hi = BOUNDS["w_ti"]
+        if not (isinstance(self.w_ti, (int, float, np.floating)) and lo <= self.w_ti <= hi):
+            raise ValueError(f"population w_ti must be a number in [{lo}, {hi}], "
+                             f"got {self.w_ti!r}")
+        object.__setattr__(self, "w_ti", float(self.w_ti))
 
     # the distribution ------------------------------------------------------------------------
 
     def centre(self) -> Params:
-        """The parameters at the population mean, with the population's noise scales and
-        reversion rate."""
-        theta = from_natural(self.mean)
-        return Params(**dict(zip(PERSONAL, theta[:len(PERSONAL)].tolist())),
-                      sigma_t=self.sigma_t, sigma_f=self.sigma_f, w_tr=self.w_tr)
+        """The parameters at the population mean, with the population's noise scales, reversion
+        rate and intervention change (``w_id = -w_it`` when that is not 0, see
+        :mod:`optimo.params`)."""
+        theta = dict(zip(PERSONAL, from_natural(self.mean)[:len(PERSONAL)].tolist()))
+        if self.w_ti != 0.0:
+            theta["w_id"] = -theta["w_it"]
+        return Params(**theta, sigma_t=self.sigma_t, sigma_f=self.sigma_f, w_tr=self.w_tr,
+                      w_ti=self.w_ti)
 
     def log_density(self, u: np.ndarray, free: np.ndarray | None = None):
         """Gaussian log density (constants included) and its gradient at natural points ``u``.
@@ -262,7 +287,8 @@ class Population:
         if not (math.isfinite(factor) and factor > 0):
             raise ValueError(f"factor must be a positive number, got {factor!r}")
         return Population(self.mean, self.sd * factor, self.window_s, self.sigma_t,
-                          self.sigma_f, self.users, self.source, dict(self.summary), self.w_tr)
+                          self.sigma_f, self.users, self.source, dict(self.summary), self.w_tr,
+                          self.w_ti)
 
     def describe(self) -> pd.DataFrame:
         """One row per parameter: the centre and the central 95 % range on the parameter's own
@@ -272,8 +298,9 @@ class Population:
         lo = from_natural(self.mean - 1.96 * self.sd)
         hi = from_natural(self.mean + 1.96 * self.sd)
         mid = from_natural(self.mean)
-        names = PERSONAL + (REVERSION if self.w_tr != 0.0 or self.summary.get("w_tr_fitted")
-                            else ())
+        names = PERSONAL + tuple(
+            n for n in REVERSION + ADVICE
+            if getattr(self, n) != 0.0 or self.summary.get(f"{n}_fitted"))
         rows = [{"parameter": n, "scale": _KIND[n][0], "centre": mid[NAMES.index(n)],
                  "low95": lo[NAMES.index(n)], "high95": hi[NAMES.index(n)],
                  "natural_mean": self.mean[NAMES.index(n)],
@@ -295,7 +322,7 @@ class Population:
             "scales": {n: _KIND[n][0] for n in NAMES},
             "mean": self.mean.tolist(), "sd": self.sd.tolist(),
             "window_s": self.window_s, "sigma_t": self.sigma_t, "sigma_f": self.sigma_f,
-            "w_tr": self.w_tr,
+            "w_tr": self.w_tr, "w_ti": self.w_ti,
             "users": self.users, "source": self.source, "summary": self.summary,
         }
 
@@ -305,10 +332,11 @@ class Population:
 
     @classmethod
     def from_dict(cls, data: dict) -> Population:
-        """A population from :meth:`to_dict`'s layout; version 1 (before ``w_tr``) too."""
-        check_format(data, FORMAT, (1, FORMAT_VERSION))
-        old = data["version"] == 1
-        names = NAMES[:-1] if old else NAMES
+        """A population from :meth:`to_dict`'s layout; versions 1 (before ``w_tr``) and 2
+        (before ``w_ti``) too."""
+        check_format(data, FORMAT, tuple(range(1, FORMAT_VERSION + 1)))
+        version = data["version"]
+        names = NAMES[:len(NAMES) - (FORMAT_VERSION - version)]
         if list(data.get("names", [])) != list(names):
             raise ValueError(f"names must be {list(names)}")
         scales = data.get("scales", {})
@@ -317,7 +345,7 @@ class Population:
         return cls(np.array(data["mean"], dtype=float), np.array(data["sd"], dtype=float),
                    data["window_s"], data["sigma_t"], data["sigma_f"], data.get("users", 0),
                    data.get("source", "custom"), data.get("summary") or {},
-                   0.0 if old else data["w_tr"])
+                   data["w_tr"] if version >= 2 else 0.0, data["w_ti"] if version >= 3 else 0.0)
 
     @classmethod
     def load(cls, path: str | Path) -> Population:
@@ -331,11 +359,17 @@ def reversion_prior(window_s: float) -> tuple[float, float]:
     return 0.0, -math.expm1(-window_s / REVERSION_TIME_S) / _KIND["w_tr"][1]
 
 
+def advice_prior() -> tuple[float, float]:
+    """Natural mean and sd of ``w_ti`` in the default population: centred on 0, spread 0.05."""
+    return 0.0, ADVICE_SD / _KIND["w_ti"][1]
+
+
 def default_population(window_s: float = 3.0, sigma_t: float = 0.005,
-                       sigma_f: float = 0.1, w_tr: float = 0.0) -> Population:
+                       sigma_f: float = 0.1, w_tr: float = 0.0,
+                       w_ti: float = 0.0) -> Population:
     """The weakly-informative population of the module docstring, for windows of ``window_s``
-    (``w_tr`` is the reversion rate its users share when a fit keeps it fixed; the prior of a
-    fitted one is centred on 0 whatever it is)."""
+    (``w_tr`` and ``w_ti`` are the reversion rate and intervention change its users share when
+    a fit keeps them fixed; the prior of a fitted one is centred on 0 whatever they are)."""
     if not (isinstance(window_s, (int, float)) and math.isfinite(window_s) and window_s > 0):
         raise ValueError(f"window_s must be a positive number of seconds, got {window_s!r}")
     per = window_s / 3.0
@@ -346,12 +380,13 @@ def default_population(window_s: float = 3.0, sigma_t: float = 0.005,
         "o_c": 0.001 * per, "k_c": 300.0 / per, "b_c": 0.02,
         "sigma_t": sigma_t, "sigma_f": sigma_f,
     }
-    mean = to_natural(np.array([centre[n] for n in NAMES[:-1]]))
+    mean = to_natural(np.array([centre[n] for n in PERSONAL + NOISE]))
     drift_sd = min(0.01 * per, drift_hi / 2) / _REF[0]
     sd = np.array([drift_sd, drift_sd, drift_sd, 2.0, 2.0, 2.0, 2.0, 2.0, 1.5, 2.0, 1.5, 1.0])
-    # the 13th coordinate, w_tr, is appended by Population from reversion_prior(window_s)
-    return Population(mean, sd, window_s, sigma_t, sigma_f, 0, "default", {}, w_tr)
+    # the 13th and 14th coordinates, w_tr and w_ti, are appended by Population
+    return Population(mean, sd, window_s, sigma_t, sigma_f, 0, "default", {}, w_tr, w_ti)
 
 
-__all__ = ["NAMES", "NOISE", "REVERSION", "Population", "default_population", "from_natural",
-           "jacobian", "natural_bounds", "reversion_prior", "to_natural"]
+__all__ = ["ADVICE", "NAMES", "NOISE", "REVERSION", "Population", "advice_prior",
+           "default_population", "from_natural", "jacobian", "natural_bounds", "reversion_prior",
+           "to_natural"]
