@@ -52,6 +52,12 @@ contracted with each table's full pair posterior instead of its sums along the b
 d/d shift and d/d sigma_t entry by entry, and d/d w_tr as d/d shift times -c_j. Rows with 12
 columns take the Toeplitz path above, unchanged.
 
+**The intervention in the transition.** An engine built with ``advice=True`` takes rows of 14
+columns, ``w_ti`` last (:mod:`optimo.advice`): the observed intervention joins the pair of
+performances in the transition's input configuration, the mean moves by w_ti i_k, the
+transition is built as for reversion, and d/d w_ti is d/d shift times i_k. Every intervention
+must then be observed. (Eq 5.2 is left as it is; tying ``w_id = -w_it`` is the caller's.)
+
 The loops that are not matrix products run compiled by numba where it is available
 (:mod:`optimo.dense_loops`); the numpy code here is the reference they are tested against.
 
@@ -88,6 +94,9 @@ _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 #: optionally (a thirteenth column) the reversion rate.
 NAMES = PERSONAL + ("sigma_t", "sigma_f")
 REVERTING = NAMES + ("w_tr",)
+#: ... and a fourteenth, the intervention's trust change ``w_ti`` (:mod:`optimo.advice`), for an
+#: engine built with ``advice=True``.
+ADVISED = REVERTING + ("w_ti",)
 #: Tables, beliefs and messages are kept at 0 or at least this (smaller entries are set to 0,
 #: "flushed"), so that no product inside a matrix product leaves the normal range of doubles:
 #: a product below ~2e-308 costs BLAS about 75 times as much (measured on this machine).
@@ -148,7 +157,7 @@ class DenseLikelihood:
     """
 
     def __init__(self, seqs: Sequence[Evidence], bins: int, prior: Belief | None = None,
-                 compiled: bool | None = None):
+                 compiled: bool | None = None, advice: bool = False):
         if compiled and not dense_loops.usable():
             raise ValueError("compiled=True needs numba, which cannot be imported")
         self.compiled = dense_loops.usable() if compiled is None else bool(compiled)
@@ -181,7 +190,13 @@ class DenseLikelihood:
         prev = np.concatenate([np.concatenate([[s.p[0] if p_prev0 is None else p_prev0],
                                                s.p[:-1]]) for s in seqs])
         i, e, c, f = (np.concatenate([getattr(s, n) for s in seqs]) for n in "iecf")
-        self.inputs, cfg = np.unique(np.stack([p, prev], axis=1), axis=0, return_inverse=True)
+        #: whether rows carry w_ti and the configurations the intervention (see the docstring)
+        self.advice = bool(advice)
+        if self.advice and np.isnan(i).any():
+            raise ValueError("an engine with the intervention in the transition needs every "
+                             "intervention observed")
+        columns = [p, prev] + ([i] if self.advice else [])
+        self.inputs, cfg = np.unique(np.stack(columns, axis=1), axis=0, return_inverse=True)
         code = np.where(np.isnan(i), -1, 2 * np.nan_to_num(i) + e).astype(int)
         crit = np.where(np.isnan(c), -1, np.nan_to_num(c) + 1).astype(int)
         #: (configuration, 2 i + e or -1, c + 1 or -1) of each table
@@ -232,14 +247,18 @@ class DenseLikelihood:
         """``thetas`` as a float (R, 12) or (R, 13) array, or ValueError naming the row and
         parameter."""
         thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
-        if (thetas.ndim != 2 or thetas.shape[1] not in (len(NAMES), len(REVERTING))
-                or thetas.shape[0] == 0):
-            raise ValueError(f"thetas must have shape (R, {len(NAMES)}) with R >= 1 "
-                             f"(columns {NAMES}) or (R, {len(REVERTING)}) (with w_tr last), "
-                             f"got {thetas.shape}")
-        names = REVERTING[:thetas.shape[1]]
-        lo = np.array([BOUNDS[n][0] for n in PERSONAL] + [0.0, 0.0] + [BOUNDS["w_tr"][0]])
-        hi = np.array([BOUNDS[n][1] for n in PERSONAL] + [np.inf, np.inf] + [BOUNDS["w_tr"][1]])
+        widths = (len(ADVISED),) if self.advice else (len(NAMES), len(REVERTING))
+        if thetas.ndim != 2 or thetas.shape[1] not in widths or thetas.shape[0] == 0:
+            shown = (f"(R, {len(ADVISED)}) (columns {ADVISED})" if self.advice else
+                     f"(R, {len(NAMES)}) (columns {NAMES}) or (R, {len(REVERTING)}) "
+                     f"(with w_tr last)")
+            raise ValueError(f"thetas must have shape {shown} with R >= 1, got "
+                             f"{thetas.shape}")
+        names = ADVISED[:thetas.shape[1]]
+        lo = np.array([BOUNDS[n][0] for n in PERSONAL] + [0.0, 0.0]
+                      + [BOUNDS["w_tr"][0], BOUNDS["w_ti"][0]])
+        hi = np.array([BOUNDS[n][1] for n in PERSONAL] + [np.inf, np.inf]
+                      + [BOUNDS["w_tr"][1], BOUNDS["w_ti"][1]])
         lo, hi = lo[:len(names)], hi[:len(names)]
         bad = ~np.isfinite(thetas) | (thetas < lo) | (thetas > hi)
         bad[:, 10:12] |= thetas[:, 10:12] <= 0
@@ -269,7 +288,7 @@ def _columns(thetas: np.ndarray, extra_dims: int) -> SimpleNamespace:
     the CPD formulas of :mod:`optimo.cpds` broadcast over the rows."""
     shape = (-1,) + (1,) * extra_dims
     return SimpleNamespace(**{n: thetas[:, i].reshape(shape)
-                              for i, n in enumerate(REVERTING[:thetas.shape[1]])})
+                              for i, n in enumerate(ADVISED[:thetas.shape[1]])})
 
 
 def _toeplitz(v: np.ndarray, bins: int) -> np.ndarray:
@@ -285,7 +304,9 @@ class _Pass:
         self.lik, self.theta = lik, thetas
         self.R = thetas.shape[0]
         #: rows with a reversion rate (13 columns): transitions over the whole grid per config
-        self.reverting = thetas.shape[1] == len(REVERTING)
+        self.reverting = thetas.shape[1] >= len(REVERTING)
+        #: rows with w_ti (14 columns): the configurations hold the intervention
+        self.advised = thetas.shape[1] == len(ADVISED)
         self._transition()
         self._critique()
         self._intervention()
@@ -302,7 +323,8 @@ class _Pass:
         over source bins, and their derivatives in the mean shift and in sigma_t (stacked in
         that order on axis 2)."""
         lik, B = self.lik, self.lik.bins
-        shift = mean_shift(_columns(self.theta, 1), lik.inputs[:, 0], lik.inputs[:, 1])
+        shift = mean_shift(_columns(self.theta, 1), lik.inputs[:, 0], lik.inputs[:, 1],
+                           lik.inputs[:, 2] if self.advised else None)
         self.shift = shift
         if self.reverting:          # built per configuration (see _reverting)
             self._reverting_cfg = -1
@@ -717,6 +739,8 @@ class _Pass:
             grad[:, 0:3] = moves[:, 0].T @ np.stack([np.ones_like(p), p, p - prev], axis=1)
             grad[:, 10] = moves[:, 1].sum(axis=0)
             grad[:, 12] = moves[:, 2].sum(axis=0)
+            if self.advised:
+                grad[:, 13] = moves[:, 0].T @ lik.inputs[cfg, 2]
         else:
             # eq 5.1: the log mass is a function of d, the log normaliser of the source bin j
             d_shift = (np.einsum("krd,rkpd->rkp", diag, self.dg[:, cfg])

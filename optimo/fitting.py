@@ -113,9 +113,8 @@ class Objective:
         The intervention's trust change (:mod:`optimo.advice`), fixed or the starting value,
         and whether it is estimated with Θ (points then have all 14 coordinates). With
         ``w_ti`` fitted or not 0, ``w_id`` is tied to ``-w_it`` (the intervention likelihood
-        on t_{k-1}; its coordinate is pinned and the gradient in w_it takes both terms), and
-        the likelihood runs on the exact engine, which alone has the intervention in the
-        transition.
+        on t_{k-1}; its coordinate is pinned and the gradient in w_it takes both terms); the
+        engines are chosen as for reversion (the banded one has neither).
 
     The banded engine relies on the transition's bin mass depending on the bin difference
     alone, which mean reversion breaks; a reverting objective therefore runs on the dense
@@ -149,17 +148,15 @@ class Objective:
         if engine not in ("auto", "banded", "dense", "exact"):
             raise ValueError(f"engine must be 'auto', 'banded', 'dense' or 'exact', got "
                              f"{engine!r}")
-        if self.advised and engine not in ("auto", "exact"):
-            raise ValueError("only the exact engine has the intervention in the transition "
-                             "(w_ti); use engine='exact' or 'auto'")
+        if self.advised and engine == "banded":
+            raise ValueError("the banded engine has no intervention in the transition (w_ti); "
+                             "use 'dense' or 'exact'")
         if self.advised and any(np.isnan(x.i).any() for x in self.seqs):
             raise ValueError("a fit with w_ti needs every intervention observed; the "
                              "evidence has gaps in i")
         if engine == "auto":
             short = len(self.seqs) >= 8 and np.mean([len(x) for x in self.seqs]) <= 20
-            if self.advised:
-                engine = "exact"
-            elif self.reverting:
+            if self.reverting or self.advised:
                 engine = "dense" if short else "exact"
             else:
                 engine = "dense" if any(self.fit_noise) or short else "banded"
@@ -175,7 +172,7 @@ class Objective:
         if self.engine == "dense":
             from .dense import DenseLikelihood
 
-            self._lik = DenseLikelihood(self.seqs, self.bins, self.prior)
+            self._lik = DenseLikelihood(self.seqs, self.bins, self.prior, advice=self.advised)
         elif self.engine == "exact":
             self._lik = None
         else:
@@ -212,8 +209,9 @@ class Objective:
     def _rows(self, thetas: np.ndarray) -> np.ndarray:
         """The dense engine's parameter rows of points' parameters (R, size): Θ and the noise
         scales, and the reversion rate where the likelihood has it."""
-        fixed = [self.template.sigma_t, self.template.sigma_f, self.template.w_tr]
-        width = len(PERSONAL) + (3 if self.reverting else 2)
+        fixed = [self.template.sigma_t, self.template.sigma_f, self.template.w_tr,
+                 self.template.w_ti]
+        width = len(PERSONAL) + (4 if self.advised else 3 if self.reverting else 2)
         rows = np.hstack([thetas, np.tile(fixed[thetas.shape[1] - len(PERSONAL):],
                                           (len(thetas), 1))])
         return rows[:, :width]
@@ -361,7 +359,8 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         (eq 5.2) is conditioned on t_{k-1}, ``w_id = -w_it``. Omitted, it is the population's
         (0 for the default population); ``"fit"`` estimates it under the population's
         distribution of it (the default's: centred on 0 with the spread 0.05). Such a fit runs
-        on the exact engine, by ``method="ml"``, and needs every intervention observed.
+        on the dense or exact engine (as with reversion), by ``method="ml"``, and needs every
+        intervention observed.
     backend : belief backend, optional
         Backend of the returned model (``HistogramBackend(bins)`` by default). The fit itself
         always computes exact histogram likelihoods on ``bins`` bins.

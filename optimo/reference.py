@@ -21,6 +21,10 @@ def _pairwise(params: Params, p_k, p_prev, i_k, e_k, c_k, f_k, bins: int, skip=(
     # source j; w_tr = 0 is eq 5.1, otherwise trust reverts (optimo.cpds.RevertingPropagation)
     mu = ((1.0 - params.w_tr) * centres + params.w_tb + params.w_tp * p_k
           + params.w_td * (p_k - p_prev))
+    if params.w_ti != 0.0:    # the intervention moves trust (optimo.advice)
+        if np.isnan(i_k) or "i" in skip:
+            raise ValueError("the reference takes w_ti only with the intervention observed")
+        mu = mu + params.w_ti * i_k
     # masses as differences of the upper tail for means below the middle and of the lower tail
     # above it, so that a mean pushed outside [0, 1] does not cancel to 0 / 0
     low = (mu < 0.5)[:, None]

@@ -56,8 +56,10 @@ FINE_WINDOW_S = 3.0
 MODES = ("cohort", "alone", "pooled")
 #: Families of fit options by name suffix: "" the thesis's model and noise scales (σ_t = 0.005
 #: per 3 s, σ_f = 0.1); "rev" beyond the thesis, with mean reversion (``w_tr``) and both noise
-#: scales fitted with Θ.
-FAMILIES = {"": {}, "rev": {"sigma_t": "fit", "sigma_f": "fit", "w_tr": "fit"}}
+#: scales fitted with Θ; "adv" that and the intervention as a cause of trust (``w_ti``,
+#: :mod:`optimo.advice`).
+FAMILIES = {"": {}, "rev": {"sigma_t": "fit", "sigma_f": "fit", "w_tr": "fit"},
+            "adv": {"sigma_t": "fit", "sigma_f": "fit", "w_tr": "fit", "w_ti": "fit"}}
 
 
 def session_window(splits: Sequence[UserSplit]) -> float:
@@ -128,7 +130,7 @@ class OPTIMoFits:
         if self.pooled_ml and self.result.pooled is not None:
             start = self.result.pooled.params
             # what the MAP fit held fixed stays fixed, at the values it held
-            fixed = {n: getattr(start, n) for n in ("sigma_t", "sigma_f", "w_tr")
+            fixed = {n: getattr(start, n) for n in ("sigma_t", "sigma_f", "w_tr", "w_ti")
                      if options.get(n) != "fit"}
             ml = optimo.fit(list(train.values()), restarts=0, seed=self.seed, population=None,
                             init=[start], window_s=w, coarse_bins=None,

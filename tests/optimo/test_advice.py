@@ -85,6 +85,11 @@ def test_full_grid_equals_the_backend_where_every_intervention_is_seen(w_tr):
     for target in ("c", "f"):
         pa, pb = model.predict(ev, target), advice.predict(params, ev, target, 90)
         assert np.abs(pa.probs - pb.probs).max() < 1e-12
+    # and the plain dense transcription of the equations (optimo.reference)
+    from optimo.reference import dense_filter
+
+    probs, loglik, _ = dense_filter(params, ev.p, ev.i, ev.e, ev.c, ev.f, bins=90)
+    assert loglik == pytest.approx(b.loglik, abs=1e-8)
 
 
 @pytest.mark.parametrize("seed", [2, 3])
@@ -177,6 +182,27 @@ def test_gradient_in_w_ti_and_the_tied_w_it_matches_finite_differences():
     assert obj.params(u).w_id == -obj.params(u).w_it
 
 
+@pytest.mark.parametrize("compiled", [False, True])
+def test_the_dense_engine_equals_the_exact_gradient(compiled):
+    from optimo import dense_loops
+    from optimo.dense import ADVISED, DenseLikelihood
+
+    if compiled and not dense_loops.usable():
+        pytest.skip("numba is not installed")
+    rng = np.random.default_rng(8)
+    seqs = [_evidence(rng, K=int(rng.integers(2, 6))) for _ in range(12)]
+    rows = [_params(w_ti=w, w_tr=r) for w, r in ((-0.08, 0.1), (0.05, 0.0), (0.0, 0.3))]
+    lik = DenseLikelihood(seqs, 50, compiled=compiled, advice=True)
+    ll, grad, ok = lik(np.array([[getattr(p, n) for n in ADVISED] for p in rows]))
+    assert ok.all()
+    for n, p in enumerate(rows):
+        want_ll, want = loglik_gradient(seqs, p, HistogramBackend(bins=50), advice=True)
+        assert ll[n] == pytest.approx(want_ll, abs=1e-9)
+        assert np.allclose(grad[n], want, rtol=1e-7, atol=1e-7)
+    with pytest.raises(ValueError, match="every intervention observed"):
+        DenseLikelihood([_evidence(rng, K=4, hidden=(1,))], 50, advice=True)
+
+
 def _sampled(w_ti, seed, users=1):
     from datasets.synthetic import sample_user
 
@@ -201,8 +227,8 @@ def test_fit_refuses_what_it_cannot_do():
     ok = _evidence(np.random.default_rng(7), K=8)
     with pytest.raises(ValueError, match="method='ml'"):
         optimo.fit(ok, restarts=1, w_ti="fit", method="hard", bins=40)
-    with pytest.raises(ValueError, match="exact engine"):
-        optimo.fit(ok, restarts=1, w_ti=-0.1, engine="dense", bins=40)
+    with pytest.raises(ValueError, match="banded engine"):
+        optimo.fit(ok, restarts=1, w_ti=-0.1, engine="banded", bins=40)
     with pytest.raises(ValueError, match="w_ti must be"):
         optimo.fit(ok, restarts=1, w_ti="yes", bins=40)
 
