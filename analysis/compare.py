@@ -338,28 +338,30 @@ def default_models(jobs: int = 1, restarts: int = 10, seed: int = 0, progress: b
 def model_names() -> list[str]:
     """Names :func:`default_models` and ``trustseek compare --models`` accept, in table order:
     ``OPTIMo_<window>_<mode>`` as in the thesis, ``OPTIMo_<window>_<mode>_rev`` with mean
-    reversion and fitted noise scales (:data:`analysis.baselines.optimo_models.FAMILIES`), then
-    the baselines."""
-    from .baselines.optimo_models import FAMILIES
+    reversion and fitted noise scales, ``OPTIMo_<window>_<alone|pooled>_adv`` with the
+    intervention as a cause of trust as well
+    (:data:`analysis.baselines.optimo_models.FAMILIES`), then the baselines."""
+    from .baselines.optimo_models import FAMILIES, FAMILY_MODES
     from .baselines.registry import NAMES
 
     optimo_names = [f"OPTIMo_{w}_{m}" + (f"_{family}" if family else "")
                     for family in FAMILIES for w in ("fine", "coarse")
-                    for m in ("cohort", "alone", "pooled")]
+                    for m in ("cohort", "alone", "pooled") if m in FAMILY_MODES[family]]
     return optimo_names + list(NAMES)
 
 
 def default_names() -> list[str]:
     """What a comparison runs unless told otherwise: the thesis's OPTIMo variants, two
     reverting ones at W = 3 s (``OPTIMo_fine_alone_rev``, the best of all on reputation-driven
-    cohorts, and ``OPTIMo_fine_pooled_rev``, the best OPTIMo on the hybrid VR data) and every
-    baseline. A reverting fit runs on the exact engine, 5-12 times slower than the thesis's
-    model on 100-window users (``benchmarks/optimo_reversion.py``); the other four reverting
-    variants are there by name."""
+    cohorts, and ``OPTIMo_fine_pooled_rev``), the pooled one whose interventions move trust
+    (``OPTIMo_fine_pooled_adv``, the best OPTIMo on the hybrid VR data) and every baseline. A
+    reverting fit runs on the exact engine, 5-12 times slower than the thesis's model on
+    100-window users (``benchmarks/optimo_reversion.py``); the other variants are there by
+    name."""
     names = model_names()
-    return [n for n in names if n.startswith("OPTIMo_") and not n.endswith("_rev")] + [
-        "OPTIMo_fine_alone_rev", "OPTIMo_fine_pooled_rev"] + [
-        n for n in names if not n.startswith("OPTIMo_")]
+    thesis = [n for n in names if n.startswith("OPTIMo_") and len(n.split("_")) == 3]
+    return thesis + ["OPTIMo_fine_alone_rev", "OPTIMo_fine_pooled_rev",
+                     "OPTIMo_fine_pooled_adv"] + [n for n in names if not n.startswith("OPTIMo_")]
 
 
 def compare_models(data, models: Sequence[TrustModel | str] | None = None,

@@ -35,6 +35,19 @@ what the other probabilistic baselines forecast (the Beta model's mean), so all 
 scored alike. The scores hold the other one too (``rmse_f_mle`` or ``rmse_f_mean``), and
 OPTIMo's intervention and critique accuracies and log-losses (:func:`optimo.evaluate`).
 
+**The intervention as a cause ("adv" family).** With ``w_ti`` (:mod:`optimo.advice`) the
+window's intervention moves trust: on the hybrid VR data, not taking the robot's advice lowers
+the trust reported after the trial. Fitted by the joint likelihood of interventions and
+reports, the pooled Θ makes the intervention also a steep symptom of low trust
+(w_it = -21) and forecasts the held-out reports no better than the "rev" family (test rmse_f
+of the predictive mean 0.0690 with 30 restarts, against 0.0676); the intervention's evidence
+about trust then fights its effect. Holding w_it at 0 (a prior of sd 0.001: whether the
+supervisor intervenes does not depend on their trust, and the intervention only acts through
+the transition) gives 0.0636, 31 % below persistence's 0.0925 (pooled, 10 restarts, seed 0;
+w_ti = -0.126, w_tr = 0.297). The price is the intervention forecast: P(i_k) is then the
+population's base rate. The family fits users alone or pooled; :func:`optimo.fit_cohort` does
+not take ``w_ti``.
+
 A report made before the first session (``UserSplit.initial_f``) is not used: the fits start
 from a uniform belief, and the test forecasts from the last training belief.
 """
@@ -56,10 +69,13 @@ FINE_WINDOW_S = 3.0
 MODES = ("cohort", "alone", "pooled")
 #: Families of fit options by name suffix: "" the thesis's model and noise scales (σ_t = 0.005
 #: per 3 s, σ_f = 0.1); "rev" beyond the thesis, with mean reversion (``w_tr``) and both noise
-#: scales fitted with Θ; "adv" that and the intervention as a cause of trust (``w_ti``,
-#: :mod:`optimo.advice`).
+#: scales fitted with Θ; "adv" that and the intervention as a cause of trust instead of a
+#: symptom (module docstring): ``w_ti`` fitted and ``w_it`` held at 0.
 FAMILIES = {"": {}, "rev": {"sigma_t": "fit", "sigma_f": "fit", "w_tr": "fit"},
-            "adv": {"sigma_t": "fit", "sigma_f": "fit", "w_tr": "fit", "w_ti": "fit"}}
+            "adv": {"sigma_t": "fit", "sigma_f": "fit", "w_tr": "fit", "w_ti": "fit",
+                    "prior_sd": {"w_it": 1e-3}}}
+#: Modes each family can be fitted in (a cohort fit has no intervention in the transition).
+FAMILY_MODES = {"": MODES, "rev": MODES, "adv": ("alone", "pooled")}
 
 
 def session_window(splits: Sequence[UserSplit]) -> float:

@@ -222,3 +222,15 @@ def test_pooled_refinement_keeps_what_the_map_fit_held_fixed(cohort):
                            pooled_ml=False).fit(splits)
     got, start = model.model("u00").params, map_only.model("u00").params
     assert (got.sigma_t, got.sigma_f, got.w_tr) == (start.sigma_t, start.sigma_f, start.w_tr)
+
+
+def test_the_adv_family_is_offered_alone_and_pooled_only():
+    from analysis.compare import default_models, default_names, model_names
+
+    names = model_names()
+    assert {"OPTIMo_fine_pooled_adv", "OPTIMo_coarse_alone_adv"} <= set(names)
+    assert not any(n.endswith("_cohort_adv") for n in names)
+    assert "OPTIMo_fine_pooled_adv" in default_names()
+    assert [n for n in default_names() if n.endswith("_adv")] == ["OPTIMo_fine_pooled_adv"]
+    with pytest.raises(ValueError, match="unknown"):
+        default_models(names=["OPTIMo_fine_cohort_adv"])

@@ -254,3 +254,12 @@ def test_files_keep_w_ti_and_older_ones_still_load(tmp_path):
     old.pop("w_ti")
     back = Population.from_dict(old)
     assert back.w_ti == 0.0 and back.sd[-1] == pytest.approx(5.0)
+
+
+def test_the_comparisons_adv_family_holds_w_it_at_zero_and_fits_w_ti():
+    from analysis.baselines.optimo_models import FAMILIES
+
+    ev = _sampled(-0.04, seed=4)
+    model = optimo.fit(ev, restarts=2, seed=0, bins=80, coarse_bins=40, **FAMILIES["adv"])
+    assert abs(model.params.w_it) < 0.01 and model.params.w_id == -model.params.w_it
+    assert model.summary["w_ti_fitted"] and model.params.w_ti < -0.01
