@@ -192,6 +192,9 @@ class ModelAverage:
             raise ValueError(f"model must be an optimo.OPTIMo, got {type(model).__name__}")
         if isinstance(draws, bool) or not isinstance(draws, int) or draws < 2 or draws % 2:
             raise ValueError(f"draws must be an even integer >= 2, got {draws!r}")
+        if model.params.w_ti != 0.0:
+            raise ValueError("the Laplace average does not take a model whose interventions "
+                             "move trust (w_ti != 0) yet")
         seqs = [ev] if isinstance(ev, Evidence) else list(ev)
         objective = Objective(seqs, bins, model.params.sigma_t, model.params.sigma_f, prior,
                               model.population, {}, w_tr=model.params.w_tr)

@@ -231,6 +231,8 @@ def test_fit_refuses_what_it_cannot_do():
         optimo.fit(ok, restarts=1, w_ti=-0.1, engine="banded", bins=40)
     with pytest.raises(ValueError, match="w_ti must be"):
         optimo.fit(ok, restarts=1, w_ti="yes", bins=40)
+    with pytest.raises(ValueError, match="w_ti"):
+        optimo.ModelAverage.laplace(OPTIMo(_params()), ok)
 
 
 def test_files_keep_w_ti_and_older_ones_still_load(tmp_path):
