@@ -214,7 +214,7 @@ def _sampled(w_ti, seed, users=1):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_w_ti_is_recovered_from_data_sampled_with_it(seed):
     ev = _sampled(-0.03, seed)
-    model = optimo.fit(ev, restarts=3, seed=seed, w_ti="fit", bins=100, coarse_bins=40)
+    model = optimo.fit(ev, restarts=2, seed=seed, w_ti="fit", bins=60, coarse_bins=None)
     assert model.summary["w_ti_fitted"] and model.summary["engine"] == "exact"
     assert -0.06 < model.params.w_ti < -0.01
     assert model.params.w_id == -model.params.w_it
