@@ -265,3 +265,18 @@ def test_the_comparisons_adv_family_holds_w_it_at_zero_and_fits_w_ti():
     model = optimo.fit(ev, restarts=2, seed=0, bins=80, coarse_bins=40, **FAMILIES["adv"])
     assert abs(model.params.w_it) < 0.01 and model.params.w_id == -model.params.w_it
     assert model.summary["w_ti_fitted"] and model.params.w_ti < -0.01
+
+
+def test_the_particle_backend_follows_the_histogram_when_interventions_move_trust():
+    from optimo import ParticleBackend
+
+    params = _params(w_ti=-0.1, w_tr=0.05)
+    ev = _evidence(np.random.default_rng(9), K=10)
+    exact = OPTIMo(params, HistogramBackend(bins=200)).filter(ev)
+    particles = OPTIMo(params, ParticleBackend(particles=20000, seed=1)).filter(ev)
+    assert np.abs(particles.mean - exact.mean).max() < 0.02
+    assert particles.loglik == pytest.approx(exact.loglik, abs=0.1)
+    # with an intervention hidden, the particle model answers on the full grid
+    hidden = _with(ev, np.where(np.arange(10) == 4, np.nan, ev.i))
+    got = OPTIMo(params, ParticleBackend(particles=500, seed=1)).filter(hidden)
+    assert got.loglik == pytest.approx(advice.filter(params, hidden, 300).loglik, abs=1e-9)

@@ -109,9 +109,10 @@ def test_a_new_user_starts_better_from_a_population(fitted):
     with_pop, without = [], []
     for user in new:
         train, test = user.evidence.sessions(0, 2), user.evidence.sessions(2, 10)
-        with_pop.append(optimo.evaluate(optimo.fit(train, population=fit.population),
-                                        train, test))
-        without.append(optimo.evaluate(optimo.fit(train, population=None), train, test))
+        with_pop.append(optimo.evaluate(optimo.fit(train, population=fit.population,
+                                                   restarts=4), train, test))
+        without.append(optimo.evaluate(optimo.fit(train, population=None, restarts=4),
+                                       train, test))
     for name in ("rmse_f", "crps_f", "logloss_i"):
         a = np.mean([getattr(e, name) for e in with_pop])
         b = np.mean([getattr(e, name) for e in without])
