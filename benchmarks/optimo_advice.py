@@ -13,19 +13,20 @@ both noise scales and the reversion rate fitted:
 
     python benchmarks/optimo_advice.py [--restarts 10] [--jobs 1]
 
-Measured (10 restarts, 300 bins, seed 0; mean over users, "vs pers." against persistence):
+Measured (10 restarts, 300 bins, seed 0, one process on an otherwise idle two-core machine;
+mean over users, "vs pers." against persistence; seconds are each variant's fit and scoring):
 
 ===================  ===========  ===========  =========  =======  ========
 VR, pooled           rmse_f_mean  vs pers.     w_ti       w_it     seconds
 ===================  ===========  ===========  =========  =======  ========
 persistence          0.0925       0
-rev                  0.0676       -27 %        --         -21.0    63
-adv, joint           0.0698       -25 %        -0.039     -20.1    63
-adv                  0.0636       -31 %        -0.126     0.0      85
+rev                  0.0676       -27 %        --         -21.0    37
+adv, joint           0.0698       -25 %        -0.039     -20.1    47
+adv                  0.0636       -31 %        -0.126     -0.0     67
 ===================  ===========  ===========  =========  =======  ========
 
-(``adv, joint`` with 30 restarts: 0.0690, w_ti -0.040.) Seconds are each fit's, on a busy
-machine with another fit beside it.
+The "rev" and "adv" fits end with sigma_f on its floor, 0.01 (the script logs it). With 30
+restarts "adv, joint" gave 0.0690 (w_ti -0.040).
 """
 
 from __future__ import annotations

@@ -42,18 +42,16 @@ from .params import Params
 
 
 class _Grid:
-    """The log step matrices of one evidence sequence on B bins."""
+    """The log step matrices of one evidence sequence on B bins, built one step at a time (K
+    of them would take 2 K B^2 doubles: 1.4 GB for 1000 windows at 300 bins)."""
 
     def __init__(self, params: Params, ev: Evidence, bins: int, p_prev0: float | None) -> None:
         self.params, self.ev, self.B = params, ev, int(bins)
         self.centres = (np.arange(self.B) + 0.5) / self.B
         K = len(ev)
-        dest = np.broadcast_to(np.arange(self.B), (1, self.B, self.B))
-        # log T_u(b | c_j) for u = 0, 1 at every step: (2, K, B, B)
-        self.log_t = np.stack([
-            trust_propagation(params, ev.p, p_prev0, np.full(K, u)).log_bin_mass(
-                self.B, np.broadcast_to(dest, (K, self.B, self.B)), np.arange(K))
-            for u in (0.0, 1.0)])
+        # the transition with i_k = 0 and with i_k = 1 at every step
+        self.moves = [trust_propagation(params, ev.p, p_prev0, np.full(K, u)) for u in (0.0, 1.0)]
+        self.dest = np.broadcast_to(np.arange(self.B), (1, self.B, self.B))
         # log P(i_k = u | t_{k-1} = c_j): (2, K, B)
         z = params.w_ib + params.w_it * self.centres[None, :] + params.w_ie * ev.e[:, None]
         self.log_i = np.stack([log_sigmoid(-z), log_sigmoid(z)])
@@ -73,15 +71,15 @@ class _Grid:
     def log_move(self, k: int, u: float) -> np.ndarray:
         """log P(i_k = u, t_k = b | t_{k-1} = c_j), (B, B)."""
         u = int(u)
-        return self.log_i[u, k][:, None] + self.log_t[u, k]
+        log_t = self.moves[u].log_bin_mass(self.B, self.dest, np.array([k]))[0]
+        return self.log_i[u, k][:, None] + log_t
 
     def log_step(self, k: int, skip: str | None = None) -> np.ndarray:
         """log M_k(j, b), with the intervention summed out where hidden (or skipped)."""
-        i = self.ev.i[k]
-        if skip == "i" or np.isnan(i):
+        if skip == "i" or np.isnan(self.ev.i[k]):
             move = np.logaddexp(self.log_move(k, 0), self.log_move(k, 1))
         else:
-            move = self.log_move(k, i)
+            move = self.log_move(k, self.ev.i[k])
         return move + self.log_obs(k, skip)
 
 
@@ -91,20 +89,24 @@ def _log_prior(prior: Belief | None, bins: int) -> np.ndarray:
         return np.log(alpha / alpha.sum())
 
 
-def _forward(grid: _Grid, prior: Belief | None, skip: str | None = None):
+def _advance(joint: np.ndarray, k: int) -> tuple[np.ndarray, float]:
+    """The normalised log belief over t_k from log P(t_{k-1} = j, t_k = b, evidence_k), and the
+    step's log-likelihood; ImpossibleEvidenceError where the evidence has probability 0."""
+    log_b = logsumexp(joint, axis=0)
+    total = logsumexp(log_b)
+    if not np.isfinite(total):
+        raise ImpossibleEvidenceError(f"the evidence of step {k} is impossible under the "
+                                      f"model", step=k)
+    return log_b - total, float(total)
+
+
+def _forward(grid: _Grid, prior: Belief | None):
     """Normalised log filtered beliefs (K, B), the log-likelihood and the log prior."""
-    K, B = len(grid.ev), grid.B
-    log_a = _log_prior(prior, B)
-    start = log_a
-    out, loglik = np.empty((K, B)), 0.0
-    for k in range(K):
-        joint = logsumexp(log_a[:, None] + grid.log_step(k, skip), axis=0)
-        total = logsumexp(joint)
-        if not np.isfinite(total):
-            raise ImpossibleEvidenceError(f"the evidence of step {k} is impossible under the "
-                                          f"model", step=k)
-        loglik += float(total)
-        log_a = joint - total
+    log_a = start = _log_prior(prior, grid.B)
+    out, loglik = np.empty((len(grid.ev), grid.B)), 0.0
+    for k in range(len(grid.ev)):
+        log_a, step_ll = _advance(log_a[:, None] + grid.log_step(k), k)
+        loglik += step_ll
         out[k] = log_a
     return out, loglik, start
 
@@ -127,7 +129,9 @@ def filter(params: Params, ev: Evidence, bins: int, prior: Belief | None = None)
 
 
 def smooth(params: Params, ev: Evidence, bins: int, prior: Belief | None = None) -> BeliefResult:
-    """Smoothed beliefs (eq 5.7) with hidden interventions summed out; ``initial`` is t_0."""
+    """Smoothed beliefs (eq 5.7) with hidden interventions summed out; ``initial`` is t_0.
+
+    The backward pass builds each step's matrix again rather than keeping K of them."""
     grid = _Grid(params, ev, bins, None if prior is None else prior.p)
     log_f, loglik, log_a0 = _forward(grid, prior)
     K = len(ev)
@@ -136,12 +140,10 @@ def smooth(params: Params, ev: Evidence, bins: int, prior: Belief | None = None)
     smoothed[K] = log_f[-1]
     for k in range(K - 1, -1, -1):
         prev = log_a0 if k == 0 else log_f[k - 1]
-        step = grid.log_step(k)
-        # beta_{k-1}(j) = sum_b M_k(j, b) beta_k(b), kept normalised
-        log_beta = logsumexp(step + log_beta[None, :], axis=1)
-        log_beta -= logsumexp(log_beta + prev) if np.isfinite(prev).any() else 0.0
-        s = prev + log_beta
-        smoothed[k] = s - logsumexp(s)
+        # beta_{k-1}(j) = sum_b M_k(j, b) beta_k(b), kept normalised against the belief
+        log_beta = logsumexp(grid.log_step(k) + log_beta[None, :], axis=1)
+        log_beta -= logsumexp(log_beta + prev)
+        smoothed[k] = prev + log_beta
     return _result(grid, smoothed[1:], loglik, True, smoothed[0])
 
 
@@ -150,15 +152,15 @@ def predict(params: Params, ev: Evidence, target: str, bins: int,
     """Predictive distribution of ``target`` per step (eq 5.8), its factor removed from every
     step; for "i" the probabilities are (K, 2) over outcomes (0, 1)."""
     grid = _Grid(params, ev, bins, None if prior is None else prior.p)
-    log_f, loglik, log_a0 = _forward(grid, prior, skip=target)
-    K, centres = len(ev), grid.centres
-    rows = []
-    for k in range(K):
-        log_a = log_a0 if k == 0 else log_f[k - 1]
+    centres = grid.centres
+    log_a, loglik, rows = _log_prior(prior, grid.B), 0.0, []
+    for k in range(len(ev)):
         if target == "i":
+            # P(i_k = u, t_k, the rest of step k | the past), kept apart per u
             obs = grid.log_obs(k)
-            q = np.array([logsumexp(log_a[:, None] + grid.log_move(k, u) + obs)
-                          for u in (0.0, 1.0)])
+            parts = [log_a[:, None] + grid.log_move(k, u) + obs for u in (0.0, 1.0)]
+            q = np.array([logsumexp(x) for x in parts])
+            joint = np.logaddexp(*parts)
         else:
             joint = log_a[:, None] + grid.log_step(k, skip=target)          # (j, b)
             if target == "c":
@@ -166,11 +168,12 @@ def predict(params: Params, ev: Evidence, target: str, bins: int,
                                                                          centres[:, None], k))
                               for v in Critique.outcomes])
             else:
-                marg = logsumexp(joint, axis=0)                                # (b,)
                 dens = grid.feedback.log_factor(FEEDBACK_GRID[:, None], centres[None, :],
                                                 centres[None, :], k)
-                q = logsumexp(dens + marg[None, :], axis=1)
+                q = logsumexp(dens + logsumexp(joint, axis=0)[None, :], axis=1)
         rows.append(np.exp(q - logsumexp(q)))
+        log_a, step_ll = _advance(joint, k)
+        loglik += step_ll
     probs = np.array(rows)
     outcomes = np.array([0.0, 1.0]) if target == "i" else (
         Critique.outcomes.copy() if target == "c" else FEEDBACK_GRID.copy())

@@ -110,11 +110,6 @@ class Params:
                              f"likelihood must be conditioned on t_(k-1) alone: w_id must be "
                              f"-w_it = {-self.w_it}, got {self.w_id}")
 
-    @property
-    def advised(self) -> bool:
-        """Whether the intervention enters the transition (``w_ti`` != 0)."""
-        return self.w_ti != 0.0
-
     def vector(self) -> np.ndarray:
         """Θ as a float64 vector in :data:`PERSONAL` order."""
         return np.array([getattr(self, n) for n in PERSONAL], dtype=float)

@@ -44,8 +44,8 @@ of the predictive mean 0.0690 with 30 restarts, against 0.0676); the interventio
 about trust then fights its effect. Holding w_it at 0 (a prior of sd 0.001: whether the
 supervisor intervenes does not depend on their trust, and the intervention only acts through
 the transition) gives 0.0636, 31 % below persistence's 0.0925 (pooled, 10 restarts, seed 0;
-w_ti = -0.126, w_tr = 0.297). The price is the intervention forecast: P(i_k) is then the
-population's base rate. Where interventions are symptoms of trust the family loses: on ten
+w_ti = -0.126, w_tr = 0.297). The price is the intervention forecast: P(i_k) then depends on
+the external cause alone. Where interventions are symptoms of trust the family loses: on ten
 users sampled from OPTIMo itself (``sample_cohort(10, seed=3)``, 60-s sessions) its pooled fit
 scores 0.142 against the "rev" family's 0.095 (persistence 0.190), having set the
 interventions' evidence aside. It is a variant for data whose interventions act on trust, for

@@ -49,7 +49,6 @@ def test_parameters_tie_the_intervention_likelihood_to_the_previous_trust():
     with pytest.raises(ValueError, match="w_ti"):
         Params(w_ti=1.5)
     p = _params()
-    assert p.advised and not Params().advised
     moved = p.replace(w_it=-5.0)
     assert moved.w_id == 5.0
     # eq 5.2 under the tie does not depend on t_k
