@@ -5,6 +5,7 @@ defaults in --help)."""
 import argparse
 import csv
 import math
+import re
 import subprocess
 import sys
 from importlib import metadata
@@ -361,7 +362,8 @@ def test_simulate_progress_bar_has_its_total_and_files_land_in_out(tmp_path, cap
     out_dir = tmp_path / "sim"
     code, out, err = run(["simulate", "--seconds", "2", "--no-video", "--out", out_dir], capsys)
     assert code == 0, err
-    assert "/20 " in err and "0frame" not in err  # 2 s at 10 frames per second
+    # 2 s at 10 frames per second; a bar without its total would print "20frame [..."
+    assert "/20 " in err and re.search(r"\d+frame \[", err) is None
     assert sorted(p.name for p in out_dir.iterdir()) == ["frames.csv", "map.png",
                                                          "metrics.json", "trajectory.csv"]
     assert f"frames     {out_dir / 'frames.csv'}" in out
