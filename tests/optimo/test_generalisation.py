@@ -42,7 +42,7 @@ IN_MODEL = ["model", "independent"]
 @pytest.fixture(scope="module")
 def fitted(request):
     users = _cohort(request.param)
-    fit = optimo.fit_cohort({u: v[0] for u, v in users.items()}, restarts=6, jobs=2)
+    fit = optimo.fit_cohort({u: v[0] for u, v in users.items()}, restarts=4, jobs=2)
     scores = {}
     for user, (train, test, truth) in users.items():
         models = {"cohort": fit.models[user], "alone": fit.alone[user], "pooled": fit.pooled}
