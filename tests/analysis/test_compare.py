@@ -89,15 +89,16 @@ def test_reports_map_to_the_windows_that_hold_them(cohort):
 
 def test_optimo_variants_forecast_what_optimo_predicts(cohort):
     splits, _ = split_frames(cohort, 5)
-    fits = OPTIMoFits("fine", restarts=2, seed=1)
+    # 60 bins: every comparison below is of one code path against another, not of accuracy
+    fits = OPTIMoFits("fine", restarts=2, seed=1, bins=60)
     alone, pooled = OPTIMoModel("alone", fits=fits), OPTIMoModel("pooled", fits=fits)
     alone.fit(splits)
     pooled.fit(splits)
     train = {s.user: optimo.windows(s.train, 3.0) for s in splits}
     seqs = list(train.values())
-    direct_map = optimo.fit(seqs, restarts=2, seed=1, window_s=3.0)
+    direct_map = optimo.fit(seqs, restarts=2, seed=1, window_s=3.0, bins=60)
     direct_ml = optimo.fit(seqs, restarts=0, seed=1, population=None, window_s=3.0,
-                           init=[direct_map.params], coarse_bins=None)
+                           init=[direct_map.params], coarse_bins=None, bins=60)
     np.testing.assert_allclose(pooled.model("u00").params.vector(),
                                direct_ml.params.vector(), rtol=0, atol=0)
     # the climb can only raise the pooled likelihood it maximises
@@ -105,7 +106,7 @@ def test_optimo_variants_forecast_what_optimo_predicts(cohort):
         return sum(m.filter(e).loglik for e in seqs)
 
     assert loglik(direct_ml) >= loglik(direct_map) - 1e-9
-    map_only = OPTIMoModel("pooled", fits=OPTIMoFits("fine", restarts=2, seed=1,
+    map_only = OPTIMoModel("pooled", fits=OPTIMoFits("fine", restarts=2, seed=1, bins=60,
                                                      pooled_ml=False)).fit(splits)
     np.testing.assert_allclose(map_only.model("u00").params.vector(),
                                direct_map.params.vector(), rtol=0, atol=0)
@@ -125,7 +126,8 @@ def test_optimo_variants_forecast_what_optimo_predicts(cohort):
         np.testing.assert_allclose(mle.point, want.mle[seen], atol=0)
         assert 0 <= got.scores["acc_i"] <= 1
     # the cohort's first round is the users alone: the same fits with or without a cohort
-    cohort_fit = optimo.fit_cohort(train, restarts=2, seed=1, max_rounds=1, pooled=False)
+    cohort_fit = optimo.fit_cohort(train, restarts=2, seed=1, max_rounds=1, pooled=False,
+                                   bins=60)
     for s in splits:
         np.testing.assert_array_equal(cohort_fit.alone[s.user].params.vector(),
                                       alone.model(s.user).params.vector())
