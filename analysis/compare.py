@@ -338,15 +338,14 @@ def default_models(jobs: int = 1, restarts: int = 10, seed: int = 0, progress: b
 def model_names() -> list[str]:
     """Names :func:`default_models` and ``trustseek compare --models`` accept, in table order:
     ``OPTIMo_<window>_<mode>`` as in the thesis, ``OPTIMo_<window>_<mode>_rev`` with mean
-    reversion and fitted noise scales, ``OPTIMo_<window>_<alone|pooled>_adv`` with the
+    reversion and fitted noise scales, ``OPTIMo_<window>_<mode>_adv`` with the
     intervention as a cause of trust as well
     (:data:`analysis.baselines.optimo_models.FAMILIES`), then the baselines."""
-    from .baselines.optimo_models import FAMILIES, FAMILY_MODES
+    from .baselines.optimo_models import FAMILIES, MODES
     from .baselines.registry import NAMES
 
     optimo_names = [f"OPTIMo_{w}_{m}" + (f"_{family}" if family else "")
-                    for family in FAMILIES for w in ("fine", "coarse")
-                    for m in ("cohort", "alone", "pooled") if m in FAMILY_MODES[family]]
+                    for family in FAMILIES for w in ("fine", "coarse") for m in MODES]
     return optimo_names + list(NAMES)
 
 

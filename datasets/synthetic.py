@@ -127,7 +127,8 @@ def sample_params(rng: np.random.Generator, base: Params | None = None,
     t* = -w_ib / w_it, shifted by 0.4 spread z. Draws are rejected (not clipped) until the
     result is inside :data:`optimo.params.BOUNDS`, t* is in [0.15, 0.85] (so interventions are
     neither always nor never) and the break-even performance -w_tb / w_tp of eq 5.1 is in
-    [0.2, 0.9] (so trust can both rise and fall). ``spread = 0`` returns ``base``.
+    [0.2, 0.9] (so trust can both rise and fall). With ``base.w_ti`` != 0, ``w_id`` is -w_it
+    (the tie of :mod:`optimo.params`). ``spread = 0`` returns ``base``.
     """
     base = cohort_base() if base is None else base
     if not (math.isfinite(spread) and spread >= 0):
@@ -143,6 +144,8 @@ def sample_params(rng: np.random.Generator, base: Params | None = None,
         vals = {n: getattr(base, n) * math.exp(spread * zi) for n, zi in zip(names, z)}
         t_star = t_star0 + 0.4 * spread * z[-1]
         vals["w_ib"] = -t_star * vals["w_it"]
+        if base.w_ti != 0.0:    # the tie of optimo.params (same draws, so same streams)
+            vals["w_id"] = -vals["w_it"]
         inside = all(BOUNDS[n][0] <= v <= BOUNDS[n][1] for n, v in vals.items())
         break_even = -vals["w_tb"] / vals["w_tp"] if vals["w_tp"] != 0 else np.inf
         if inside and 0.15 <= t_star <= 0.85 and 0.2 <= break_even <= 0.9:

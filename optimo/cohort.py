@@ -50,7 +50,7 @@ import numpy as np
 import pandas as pd
 
 from .evidence import Evidence
-from .fitting import Objective, fit, resolve_population, resolve_reversion
+from .fitting import Objective, fit, resolve_advice, resolve_population, resolve_reversion
 from .model import OPTIMo
 from .params import PERSONAL
 from .population import NAMES, Population, from_natural, natural_bounds
@@ -58,6 +58,8 @@ from .population import NAMES, Population, from_natural, natural_bounds
 log = logging.getLogger(__name__)
 
 _SIZE = len(PERSONAL)
+#: The coordinates after Θ's, in the order of :data:`~optimo.population.NAMES`.
+_EXTRA = ("sigma_t", "sigma_f", "w_tr", "w_ti")
 #: Central-difference step of the Hessian, in natural units.
 _H_STEP = 1e-3
 
@@ -90,11 +92,11 @@ class CohortFit:
     alone: dict = field(default_factory=dict)
 
     def table(self) -> pd.DataFrame:
-        """One row per user: the personalised Θ (and reversion rate, where the users have one),
-        its training log-likelihood and log prior."""
+        """One row per user: the personalised Θ (and reversion rate and intervention change,
+        where the users have them), its training log-likelihood and log prior."""
         rows = []
-        names = PERSONAL + (("w_tr",) if any(m.params.w_tr for m in self.models.values())
-                            else ())
+        names = PERSONAL + tuple(n for n in ("w_tr", "w_ti")
+                                 if any(getattr(m.params, n) for m in self.models.values()))
         for user, model in self.models.items():
             rows.append({"user": user, **{n: getattr(model.params, n) for n in names},
                          "loglik": model.summary.get("loglik"),
@@ -118,7 +120,8 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
                bins: int = 300, coarse_bins: int | None = 60, max_rounds: int = 10,
                tol: float = 0.05,
                pooled: bool = True, prior=None, progress: bool = False,
-               w_tr: float | str | None = None) -> CohortFit:
+               w_tr: float | str | None = None, w_ti: float | str | None = None,
+               prior_sd: dict[str, float] | None = None) -> CohortFit:
     """Learn a population from a cohort and personalise every user under it (empirical Bayes).
 
     Parameters
@@ -137,10 +140,16 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
         The hyperprior and starting point: the default population for the window, or another
         population (e.g. from an earlier study). The population mean has the hyperprior's
         distribution, and each log spread a unit Gaussian around the hyperprior's.
-    window_s, sigma_t, sigma_f, w_tr :
-        As in :func:`optimo.fit`. A fixed noise scale or reversion rate is shared by the
-        cohort; one given as ``"fit"`` is estimated per user, and its distribution learned, like
-        Θ's parameters.
+    window_s, sigma_t, sigma_f, w_tr, w_ti :
+        As in :func:`optimo.fit`. A fixed noise scale, reversion rate or intervention change is
+        shared by the cohort; one given as ``"fit"`` is estimated per user, and its distribution
+        learned, like Θ's parameters. With ``w_ti`` every user's ``w_id`` is tied to ``-w_it``
+        (:mod:`optimo.params`), so the population's ``w_id`` stays the hyperprior's.
+    prior_sd : dict, optional
+        As in :func:`optimo.fit`: extra zero-centred Gaussian priors on parameters of Θ, part
+        of every user's objective. The empirical Bayes step takes them as part of each user's
+        likelihood, so a parameter they hold near 0 (the comparison's "adv" family holds w_it)
+        is held there in the population too.
     bins, coarse_bins :
         Histogram bins of the fits, as in :func:`optimo.fit`.
     max_rounds : int
@@ -173,15 +182,20 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
     hyper, window_s, start_t, start_f = resolve_population(population, window_s, sigma_t,
                                                            sigma_f)
     fit_reversion, start_r = resolve_reversion(w_tr, hyper)
+    fit_advice, start_a = resolve_advice(w_ti, hyper)
     began = time.perf_counter()
     users = list(train)
     seqs = [train[u] for u in users]
     seeds = np.random.SeedSequence(seed).spawn(len(users))
     options = dict(window_s=window_s, sigma_t="fit" if fit_noise[0] else start_t,
                    sigma_f="fit" if fit_noise[1] else start_f, bins=bins, prior=prior,
-                   w_tr="fit" if fit_reversion else start_r)
-    # the rounds' populations carry a fixed reversion rate, so their centres start users there
-    pop = hyper if hyper.w_tr == start_r else dataclasses.replace(hyper, w_tr=start_r)
+                   w_tr="fit" if fit_reversion else start_r,
+                   w_ti="fit" if fit_advice else start_a, prior_sd=dict(prior_sd or {}))
+    # the rounds' populations carry a fixed reversion rate and intervention change, so their
+    # centres start users there
+    pop = hyper
+    if (hyper.w_tr, hyper.w_ti) != (start_r, start_a):
+        pop = dataclasses.replace(hyper, w_tr=start_r, w_ti=start_a)
     history = []
     models: list[OPTIMo] = []
     pictures: list[_Picture] = []
@@ -232,12 +246,13 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
     sigma_t = float(centre[10]) if fit_noise[0] else start_t
     sigma_f = float(centre[11]) if fit_noise[1] else start_f
     w_tr = float(centre[12]) if fit_reversion else start_r
+    w_ti = float(centre[13]) if fit_advice else start_a
     pop = Population(pop.mean, pop.sd, window_s, sigma_t, sigma_f, len(users), "cohort", {
         "mean_se": _mean_se(pictures, pop, hyper).tolist(),
         "rounds": rounds, "converged": bool(history[-1]["users_moved"] < tol
                                             and history[-1]["mean_shift"] < tol),
-        "history": history, "w_tr_fitted": fit_reversion,
-    }, w_tr)
+        "history": history, "w_tr_fitted": fit_reversion, "w_ti_fitted": fit_advice,
+    }, w_tr, w_ti)
     # each user's model is the last round's fit; its prior was the population before the last
     # update, which the rounds' stopping rule makes indistinguishable from the final one
     user_models = {u: m for u, m in zip(users, models)}
@@ -253,6 +268,7 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
         "window_s": window_s, "sigma_t": sigma_t, "sigma_f": sigma_f,
         "noise_fitted": [n for n, f in zip(("sigma_t", "sigma_f"), fit_noise) if f],
         "w_tr": w_tr, "w_tr_fitted": fit_reversion,
+        "w_ti": w_ti, "w_ti_fitted": fit_advice, "prior_sd": dict(prior_sd or {}),
         "bins": bins, "restarts": restarts, "rounds": rounds,
         "converged": pop.summary["converged"],
         "history": history,
@@ -268,15 +284,17 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
 
 
 def _params(u: np.ndarray, pop: Population, options: dict):
-    """Parameters at natural point ``u`` (10, 12 or 13 coordinates); the noise scales and
-    reversion rate the fits keep fixed are the population's (``options`` says which)."""
+    """Parameters at natural point ``u`` (10, 12, 13 or 14 coordinates); the noise scales,
+    reversion rate and intervention change the fits keep fixed are the population's
+    (``options`` says which); with an intervention change, ``w_id = -w_it``."""
     theta = from_natural(u)
-    params = pop.centre().with_vector(theta[:_SIZE])
-    fitted = {name: options.get(name) == "fit" for name in ("sigma_t", "sigma_f", "w_tr")}
-    for j, name in enumerate(("sigma_t", "sigma_f", "w_tr")):
-        if u.size > _SIZE + j and fitted[name]:
-            params = params.replace(**{name: float(theta[_SIZE + j])})
-    return params
+    values = dict(zip(PERSONAL, theta[:_SIZE].tolist()))
+    for j, name in enumerate(_EXTRA):
+        if u.size > _SIZE + j and options.get(name) == "fit":
+            values[name] = float(theta[_SIZE + j])
+    if options.get("w_ti") == "fit" or pop.w_ti != 0.0:
+        values["w_id"] = -values["w_it"]
+    return pop.centre().replace(**values)
 
 
 def _run(tasks, jobs: int, progress: bool, desc: str):
@@ -307,20 +325,23 @@ def _personalise(ev: Evidence, pop: Population, options: dict) -> tuple[OPTIMo, 
         model = fit(ev, population=pop, **options)
         fit_noise = (options["sigma_t"] == "fit", options["sigma_f"] == "fit")
         objective = Objective([ev], options["bins"], model.params.sigma_t, model.params.sigma_f,
-                              options.get("prior"), pop, {}, fit_noise, w_tr=model.params.w_tr,
-                              fit_reversion=options.get("w_tr") == "fit")
+                              options.get("prior"), pop, options.get("prior_sd") or {},
+                              fit_noise, w_tr=model.params.w_tr,
+                              fit_reversion=options.get("w_tr") == "fit",
+                              w_ti=model.params.w_ti, fit_advice=options.get("w_ti") == "fit")
         return model, _picture(objective, objective.point(model.params))
 
 
 def _picture(objective: Objective, u: np.ndarray) -> _Picture:
-    """Gradient and curvature of the log-likelihood at ``u`` (central differences, one batch)."""
+    """Gradient and curvature at ``u`` (central differences, one batch) of the user's own
+    objective without the population: the log-likelihood and any ``prior_sd`` terms."""
     n = u.size
     lo, hi = objective.bounds()
     steps = np.eye(n) * _H_STEP
     points = np.vstack([u, np.clip(u + steps, lo, hi), np.clip(u - steps, lo, hi)])
     value, grad, ll = objective(points)
-    prior_grad = objective.log_prior(points)[1]
-    g = grad - prior_grad                                   # log-likelihood gradients
+    pop_grad = objective.population.log_density(points, objective.free)[1]
+    g = grad - pop_grad
     width = (points[1:n + 1] - points[n + 1:]).diagonal()
     hess = (g[1:n + 1] - g[n + 1:]) / np.where(width > 0, width, 1.0)[:, None]
     hess = np.where(np.isfinite(hess), hess, 0.0)
@@ -405,7 +426,7 @@ def _empirical_bayes(pictures: list[_Picture], pop: Population, hyper: Populatio
     mean, sd = pop.mean.copy(), pop.sd.copy()
     mean[:size], sd[:size] = mu, np.exp(log_tau)
     new = Population(mean, sd, pop.window_s, pop.sigma_t, pop.sigma_f, n, "cohort", {},
-                     pop.w_tr)
+                     pop.w_tr, pop.w_ti)
     return new, list(means)
 
 

@@ -49,8 +49,9 @@ the external cause alone. Where interventions are symptoms of trust the family l
 users sampled from OPTIMo itself (``sample_cohort(10, seed=3)``, 60-s sessions) its pooled fit
 scores 0.142 against the "rev" family's 0.095 (persistence 0.190), having set the
 interventions' evidence aside. It is a variant for data whose interventions act on trust, for
-the comparison to rank, not a replacement. The family fits users alone or pooled;
-:func:`optimo.fit_cohort` does not take ``w_ti``.
+the comparison to rank, not a replacement. Its cohort variant learns the population of
+(Θ, σ_t, σ_f, w_tr, w_ti) with w_it held at 0 in every user and in the population
+(:func:`optimo.fit_cohort` takes the family's ``prior_sd`` as part of each user's likelihood).
 
 A report made before the first session (``UserSplit.initial_f``) is not used: the fits start
 from a uniform belief, and the test forecasts from the last training belief.
@@ -78,8 +79,6 @@ MODES = ("cohort", "alone", "pooled")
 FAMILIES = {"": {}, "rev": {"sigma_t": "fit", "sigma_f": "fit", "w_tr": "fit"},
             "adv": {"sigma_t": "fit", "sigma_f": "fit", "w_tr": "fit", "w_ti": "fit",
                     "prior_sd": {"w_it": 1e-3}}}
-#: Modes each family can be fitted in (a cohort fit has no intervention in the transition).
-FAMILY_MODES = {"": MODES, "rev": MODES, "adv": ("alone", "pooled")}
 
 
 def session_window(splits: Sequence[UserSplit]) -> float:

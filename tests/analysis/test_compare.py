@@ -226,13 +226,12 @@ def test_pooled_refinement_keeps_what_the_map_fit_held_fixed(cohort):
     assert (got.sigma_t, got.sigma_f, got.w_tr) == (start.sigma_t, start.sigma_f, start.w_tr)
 
 
-def test_the_adv_family_is_offered_alone_and_pooled_only():
+def test_the_adv_family_is_offered_in_every_mode():
     from analysis.compare import default_models, default_names, model_names
 
     names = model_names()
-    assert {"OPTIMo_fine_pooled_adv", "OPTIMo_coarse_alone_adv"} <= set(names)
-    assert not any(n.endswith("_cohort_adv") for n in names)
-    assert "OPTIMo_fine_pooled_adv" in default_names()
+    assert {"OPTIMo_fine_pooled_adv", "OPTIMo_coarse_alone_adv",
+            "OPTIMo_fine_cohort_adv"} <= set(names)
     assert [n for n in default_names() if n.endswith("_adv")] == ["OPTIMo_fine_pooled_adv"]
-    with pytest.raises(ValueError, match="unknown"):
-        default_models(names=["OPTIMo_fine_cohort_adv"])
+    cohort, alone = default_models(names=["OPTIMo_fine_cohort_adv", "OPTIMo_fine_alone_adv"])
+    assert cohort.fits is alone.fits and cohort.fits.options["w_ti"] == "fit"

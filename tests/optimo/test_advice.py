@@ -279,3 +279,40 @@ def test_the_particle_backend_follows_the_histogram_when_interventions_move_trus
     hidden = _with(ev, np.where(np.arange(10) == 4, np.nan, ev.i))
     got = OPTIMo(params, ParticleBackend(particles=500, seed=1)).filter(hidden)
     assert got.loglik == pytest.approx(advice.filter(params, hidden, 300).loglik, abs=1e-9)
+
+
+@pytest.fixture(scope="module")
+def advised_cohort():
+    import datasets
+
+    base = Params(w_tb=-0.004, w_tp=0.012, w_td=0.0, w_ib=0.5, w_it=-3.0, w_id=3.0, w_ie=1.0,
+                  o_c=0.001, k_c=300.0, b_c=0.02, w_ti=-0.03)
+    users = datasets.sample_cohort(3, seed=3, base=base, sessions=4)
+    assert all(u.params.w_id == -u.params.w_it for u in users)  # the sampler keeps the tie
+    return {u.user: u.evidence for u in users}
+
+
+def test_a_cohort_learns_w_ti_holds_what_prior_sd_holds_and_starts_from_the_users_alone(
+        advised_cohort):
+    # the comparison's "adv" family holds w_it at 0 (prior_sd): each user's objective has that
+    # prior, and so must the empirical Bayes step, or the population would learn w_it from the
+    # likelihood and start every user's later rounds away from 0
+    kw = dict(restarts=1, seed=0, bins=40, coarse_bins=None, w_ti="fit",
+              prior_sd={"w_it": 1e-3})
+    fit = optimo.fit_cohort(advised_cohort, max_rounds=2, **kw)
+    pop = fit.population
+    assert fit.summary["w_ti_fitted"] and pop.summary["w_ti_fitted"]
+    assert fit.summary["prior_sd"] == {"w_it": 1e-3}
+    assert -0.08 < pop.w_ti < -0.01 and pop.centre().w_ti == pop.w_ti  # sampled at -0.03
+    assert abs(pop.centre().w_it) < 0.01
+    for model in fit.models.values():
+        p = model.params
+        assert p.w_id == -p.w_it and abs(p.w_it) < 0.01 and p.w_ti < 0
+    assert "w_ti" in fit.table().columns and fit.pooled.params.w_ti < 0
+    from threadpoolctl import threadpool_limits
+
+    seeds = np.random.SeedSequence(0).spawn(len(advised_cohort))
+    for (user, ev), child in zip(advised_cohort.items(), seeds):
+        kw["seed"] = np.random.default_rng(child)
+        with threadpool_limits(limits=1):       # as the cohort's users are fitted
+            assert fit.alone[user].params == optimo.fit(ev, **kw).params
