@@ -28,7 +28,8 @@ density 0 or infinity under most Betas); ``eps`` defaults to 0.01, one feedback 
 The point forecast is the Beta mean alpha / (alpha + beta): the value with the least expected
 squared error, which is what RMSE_f scores (the mode is undefined for alpha or beta below 1).
 ``probs`` is the Beta's mass on each bin of :data:`~analysis.baselines.base.GRID` (differences
-of :func:`scipy.stats.beta.cdf` at the bin edges), so CRPS and log-loss apply. Fitting raises
+of :func:`scipy.stats.beta.cdf` at the bin edges below the median, of its survival function
+above, :func:`bin_masses`), so CRPS and log-loss apply. Fitting raises
 :class:`NotApplicable` when no split holds a training report.
 """
 
@@ -182,13 +183,24 @@ class BetaTrust:
         logp = self._logp(split.user)
         S, F, _, test = _experience(split)
         al, be = _alpha_beta(logp, S[test], F[test])
-        edges = np.linspace(0.0, 1.0, GRID.size + 1)
-        cdf = stats.beta.cdf(edges[None, :], al[:, None], be[:, None])
-        probs = np.maximum(np.diff(cdf, axis=1), 0.0)
+        probs = bin_masses(al, be)
         total = probs.sum(axis=1, keepdims=True)
         probs = np.divide(probs, total, out=np.full_like(probs, 1.0 / GRID.size),
                           where=total > 0)
         return Forecast(point=al / (al + be), probs=probs)
 
 
-__all__ = ["BetaTrust", "DEFAULT_PRIOR_SD", "LOG_BOUNDS", "PRIOR_SD_RANGE", "neg_loglik"]
+def bin_masses(al: np.ndarray, be: np.ndarray) -> np.ndarray:
+    """Mass (n, len(GRID)) of Beta(al, be) on each bin of GRID: differences of the CDF below
+    the median and of the survival function above it. A difference of two CDF values near 1
+    cancels (a mass below 1e-16 there would come out 0, and its report "impossible")."""
+    edges = np.linspace(0.0, 1.0, GRID.size + 1)
+    args = (edges[None, :], al[:, None], be[:, None])
+    lower = np.diff(stats.beta.cdf(*args), axis=1)
+    sf = stats.beta.sf(*args)
+    upper = -np.diff(sf, axis=1)
+    return np.maximum(np.where(sf[:, :-1] < 0.5, upper, lower), 0.0)
+
+
+__all__ = ["BetaTrust", "DEFAULT_PRIOR_SD", "LOG_BOUNDS", "PRIOR_SD_RANGE", "bin_masses",
+           "neg_loglik"]

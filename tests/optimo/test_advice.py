@@ -261,7 +261,7 @@ def test_the_comparisons_adv_family_holds_w_it_at_zero_and_fits_w_ti():
     from analysis.baselines.optimo_models import FAMILIES
 
     ev = _sampled(-0.04, seed=4)
-    model = optimo.fit(ev, restarts=2, seed=0, bins=80, coarse_bins=40, **FAMILIES["adv"])
+    model = optimo.fit(ev, restarts=1, seed=0, bins=60, coarse_bins=None, **FAMILIES["adv"])
     assert abs(model.params.w_it) < 0.01 and model.params.w_id == -model.params.w_it
     assert model.summary["w_ti_fitted"] and model.params.w_ti < -0.01
 

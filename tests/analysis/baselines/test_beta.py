@@ -5,7 +5,7 @@ import pytest
 from scipy import integrate, optimize, stats
 
 from analysis.baselines.base import NotApplicable
-from analysis.baselines.beta import LOG_BOUNDS, BetaTrust, neg_loglik
+from analysis.baselines.beta import LOG_BOUNDS, BetaTrust, bin_masses, neg_loglik
 
 
 def test_likelihood_against_scipy():
@@ -25,6 +25,20 @@ def _trial_log(make_log, outcomes, reports):
     its report."""
     return make_log([{"ok": np.atleast_1d(np.asarray(ok, dtype=float)), "feedback": f}
                      for ok, f in zip(outcomes, reports)])
+
+
+def test_bin_masses_by_quadrature_in_both_tails():
+    # concentrated Betas whose far bins hold 1e-20 .. 1e-100 of the mass: CDF differences
+    # near 1 cancel to 0 there (the report would be "impossible"); quadrature of the density
+    # over each bin is the oracle
+    al, be = np.array([2000.0, 3.0, 40.0]), np.array([10.0, 900.0, 40.0])
+    masses = bin_masses(al, be)
+    assert masses.shape == (3, 100) and np.allclose(masses.sum(axis=1), 1.0)
+    for r, j in [(0, 95), (0, 90), (1, 3), (1, 5), (2, 30), (2, 50), (2, 80)]:
+        want = integrate.quad(lambda x: stats.beta.pdf(x, al[r], be[r]), j / 100,
+                              (j + 1) / 100, epsabs=0, epsrel=1e-10)[0]
+        assert want > 1e-120
+        assert masses[r, j] == pytest.approx(want, rel=1e-7, abs=0), (r, j)
 
 
 def test_update_and_forecast_by_hand(make_log, make_split):
