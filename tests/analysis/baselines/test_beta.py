@@ -35,8 +35,8 @@ def test_bin_masses_by_quadrature_in_both_tails():
     masses = bin_masses(al, be)
     assert masses.shape == (3, 100) and np.allclose(masses.sum(axis=1), 1.0)
     for r, j in [(0, 95), (0, 90), (1, 3), (1, 5), (2, 30), (2, 50), (2, 80)]:
-        want = integrate.quad(lambda x: stats.beta.pdf(x, al[r], be[r]), j / 100,
-                              (j + 1) / 100, epsabs=0, epsrel=1e-10)[0]
+        want = integrate.quad(stats.beta(al[r], be[r]).pdf, j / 100, (j + 1) / 100,
+                              epsabs=0, epsrel=1e-10)[0]
         assert want > 1e-120
         assert masses[r, j] == pytest.approx(want, rel=1e-7, abs=0), (r, j)
 
