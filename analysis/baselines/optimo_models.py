@@ -57,9 +57,10 @@ the comparison to rank, not a replacement. Its cohort variant learns the populat
 first 25 VR users (``trustseek compare``, trials 1-5 -> 6-10) ``OPTIMo_fine_cohort_adv`` scored
 0.263 and ``OPTIMo_fine_cohort_rev`` 0.140 against persistence's 0.098, the pooled "adv" fit's
 0.080 and the users alone with "adv" 0.117, and each took about 18 minutes (ten rounds, not
-converged; in the last, many users' fits ended on the bounds of w_td and the noise scales). Five reports per user inform 13 parameters weakly; why the empirical Bayes rounds
-end worse than the users alone there is not established (on 12 of those users, four rounds gave
-0.108 against 0.112 alone). Neither is a default model.
+converged; in the last, many users' fits ended on the bounds of w_td and the noise scales).
+Five reports per user inform 13 parameters weakly; why the empirical Bayes rounds end worse
+than the users alone there is not established (on 12 of those users, four rounds gave 0.108
+against 0.112 alone). Neither is a default model.
 
 A report made before the first session (``UserSplit.initial_f``) is not used: the fits start
 from a uniform belief, and the test forecasts from the last training belief.
