@@ -340,8 +340,9 @@ def _picture(objective: Objective, u: np.ndarray) -> _Picture:
     steps = np.eye(n) * _H_STEP
     points = np.vstack([u, np.clip(u + steps, lo, hi), np.clip(u - steps, lo, hi)])
     value, grad, ll = objective(points)
-    pop_grad = objective.population.log_density(points, objective.free)[1]
-    g = grad - pop_grad
+    if objective.population is not None:
+        grad = grad - objective.population.log_density(points, objective.free)[1]
+    g = grad
     width = (points[1:n + 1] - points[n + 1:]).diagonal()
     hess = (g[1:n + 1] - g[n + 1:]) / np.where(width > 0, width, 1.0)[:, None]
     hess = np.where(np.isfinite(hess), hess, 0.0)
