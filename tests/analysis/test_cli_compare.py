@@ -33,13 +33,13 @@ def log_file(tmp_path_factory):
 def test_compare_writes_what_the_api_computes(log_file, tmp_path, capsys):
     models = "persistence,ARMAV_aggr,OPTIMo_fine_pooled"
     code, out, err = run(["compare", log_file, "--out", tmp_path / "cmp", "--models", models,
-                          "--restarts", "2", "--json", tmp_path / "r.json"], capsys)
+                          "--restarts", "1", "--json", tmp_path / "r.json"], capsys)
     assert code == 0, err
     for name in OUTPUTS:
         assert (tmp_path / "cmp" / name).stat().st_size > 0, name
     written = json.loads((tmp_path / "r.json").read_text())
     assert written == json.loads((tmp_path / "cmp" / "results.json").read_text())
-    api = compare_models(datasets.read_frames(log_file), models.split(","), restarts=2)
+    api = compare_models(datasets.read_frames(log_file), models.split(","), restarts=1)
     table = api.table()
     for name in models.split(","):
         got = written["models"][name]

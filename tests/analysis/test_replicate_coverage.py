@@ -107,7 +107,7 @@ def test_logs_shape_and_content(logs, tmp_path):
 
 
 def test_same_seed_same_logs_any_jobs():
-    small = CoverageProtocol(supervisors=2, seconds=12.0, agents=("apex_bb", "apex_wb"))
+    small = CoverageProtocol(supervisors=2, seconds=12.0, agents=("const", "apex_bb"))
     one = run(small, seed=5, jobs=1, progress=None)
     two = run(small, seed=5, jobs=2, progress=None)
     pd.testing.assert_frame_equal(one.sessions, two.sessions)
