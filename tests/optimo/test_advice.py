@@ -316,3 +316,14 @@ def test_a_cohort_learns_w_ti_holds_what_prior_sd_holds_and_starts_from_the_user
         kw["seed"] = np.random.default_rng(child)
         with threadpool_limits(limits=1):       # as the cohort's users are fitted
             assert fit.alone[user].params == optimo.fit(ev, **kw).params
+
+
+def test_a_cohort_shares_a_fixed_w_ti(advised_cohort):
+    # the second round starts users from predicted optima, rebuilt with the shared w_ti and
+    # the tie w_id = -w_it
+    fit = optimo.fit_cohort(advised_cohort, restarts=1, seed=0, bins=40, coarse_bins=None,
+                            w_ti=-0.05, max_rounds=2)
+    assert fit.summary["rounds"] == 2 and not fit.summary["w_ti_fitted"]
+    assert fit.population.w_ti == -0.05 and fit.pooled.params.w_ti == -0.05
+    for model in fit.models.values():
+        assert model.params.w_ti == -0.05 and model.params.w_id == -model.params.w_it
