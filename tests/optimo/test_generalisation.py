@@ -42,7 +42,8 @@ IN_MODEL = ["model", "independent"]
 @pytest.fixture(scope="module")
 def fitted(request):
     users = _cohort(request.param)
-    fit = optimo.fit_cohort({u: v[0] for u, v in users.items()}, restarts=4, jobs=2)
+    # in this process: the suite's two workers already keep both cores busy
+    fit = optimo.fit_cohort({u: v[0] for u, v in users.items()}, restarts=4)
     scores = {}
     for user, (train, test, truth) in users.items():
         models = {"cohort": fit.models[user], "alone": fit.alone[user], "pooled": fit.pooled}
