@@ -33,14 +33,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import optimize
 from scipy.special import ndtr
 
 from .batched import BatchedLikelihood
 from .em import _em, loglik_gradient
 from .evidence import Evidence
 from .histogram import HistogramBackend
-from .lockstep import lockstep
+from .lockstep import lockstep, lockstep_steps
 from .model import OPTIMo
 from .params import BOUNDS, PERSONAL, Params
 from .population import (
@@ -222,13 +221,16 @@ class Objective:
         fixed = self.point(self.template)
         return np.where(self.free, lo, fixed), np.where(self.free, hi, fixed)
 
-    def log_prior(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Log prior density (R,) and its natural gradient (R, n) of natural points (R, n)."""
+    def log_prior(self, u: np.ndarray, population=...) -> tuple[np.ndarray, np.ndarray]:
+        """Log prior density (R,) and its natural gradient (R, n) of natural points (R, n),
+        under the objective's population or the one given (anything with ``log_density``: a
+        :class:`~optimo.Population` or a mixture of them), plus the ``prior_sd`` terms."""
         u = np.atleast_2d(u)
-        if self.population is None:
+        population = self.population if population is ... else population
+        if population is None:
             value, grad = np.zeros(len(u)), np.zeros_like(u)
         else:
-            value, grad = self.population.log_density(u, self.free)
+            value, grad = population.log_density(u, self.free)
         if np.isfinite(self.prior_sd).any():
             theta = from_natural(u)[:, :len(PERSONAL)]
             pen = np.zeros_like(u)
@@ -593,10 +595,6 @@ def _from_hard(run, objective: Objective) -> Climb:
     return Climb(u, run.loglik, run.loglik, run.iterations, run.converged, run.history)
 
 
-class _Abandon(Exception):
-    """Raised inside the objective to stop a restart that cannot win; args[0] says why."""
-
-
 def climb(objective: Objective, runs: Sequence[Climb], max_iter: int, abandon: bool = False,
           **tols) -> list[Climb]:
     """Ascend the log posterior from every run at once, their evaluations batched.
@@ -628,9 +626,25 @@ def climb(objective: Objective, runs: Sequence[Climb], max_iter: int, abandon: b
             replies.append((value[n], grad[n], ll[n], leader, known))
         return replies
 
+    return _run_searches(runs, max_iter, objective.bounds(), tols, evaluate, finished)
+
+
+def _run_searches(runs, max_iter, bounds, tols, evaluate, finished) -> list[Climb]:
+    """Every run's :func:`_ascend_steps` in lockstep: as generators in this thread where
+    scipy's L-BFGS-B routine can be driven directly (:mod:`optimo.lbfgsb`), else one thread
+    per search (the same rounds and results); ``finished`` gets each climb as it ends."""
+    from .lbfgsb import usable
+
+    if usable():
+        def record(n, out):
+            finished[n] = out
+
+        return lockstep_steps([_ascend_steps(r, max_iter, bounds, **tols) for r in runs],
+                              evaluate, record)
+
     def search(n):
         def run(request):
-            out = _ascend(request, runs[n], max_iter, objective.bounds(), **tols)
+            out = _ascend(request, runs[n], max_iter, bounds, **tols)
             finished[n] = out
             return out
         return run
@@ -638,59 +652,85 @@ def climb(objective: Objective, runs: Sequence[Climb], max_iter: int, abandon: b
     return lockstep([search(n) for n in range(len(runs))], evaluate)
 
 
-def _ascend(request, run: Climb, max_iter: int, bounds, patience: int = 40,
-            margin: float = 20.0,
-            ftol: float = 1e-10, gtol: float = 1e-5, maxcor: int = 30,
-            late: tuple[int, float] = (80, 5.0)) -> Climb:
-    """Bounded quasi-Newton ascent of the log posterior from ``run.u`` (natural coordinates).
+def _ascend(request, run: Climb, max_iter: int, bounds, **options) -> Climb:
+    """:func:`_ascend_steps` driven by ``request(u)``, one point at a time (for a search in a
+    thread of its own)."""
+    gen = _ascend_steps(run, max_iter, bounds, **options)
+    try:
+        point = next(gen)
+        while True:
+            point = gen.send(request(point))
+    except StopIteration as done:
+        return done.value
 
-    ``request(u)`` returns (log posterior, its gradient, log-likelihood, the leader, the known
-    optima). A restart that after ``patience`` evaluations still trails the leader (the best
+
+def _ascend_steps(run: Climb, max_iter: int, bounds, patience: int = 40,
+                  margin: float = 20.0,
+                  ftol: float = 1e-10, gtol: float = 1e-5, maxcor: int = 30,
+                  late: tuple[int, float] = (80, 5.0),
+                  stall: tuple[int, float] | None = None):
+    """Bounded quasi-Newton ascent of the log posterior from ``run.u`` (natural coordinates),
+    as a generator: it yields each point it wants evaluated and is sent (log posterior, its
+    gradient, log-likelihood, the leader, the known optima); it ends with a :class:`Climb`.
+
+    A restart that after ``patience`` evaluations still trails the leader (the best
     value of the other restarts) by more than ``margin`` nats, or after ``late[0]`` evaluations
     by more than ``late[1]``, is abandoned: it is climbing a hill it cannot win on. (On sampled
     users, the restarts that ended best trailed by up to 20 nats after 30 evaluations but by
     at most 3.2 after 60.) So is one that has crept (less than 0.05 nats in 10 evaluations)
     to within 0.05 nats of a known optimum: it is finishing a climb that another restart
     already made.
+
+    With ``stall = (n, tol)`` a climb whose best value rose by less than ``tol`` nats over its
+    last ``n`` evaluations stops there (``abandoned="stalled"``, counted as converged): the
+    polishing steps of a quasi-Newton method that cannot change a forecast.
+
+    The search is scipy's L-BFGS-B (:func:`optimo.lbfgsb.steps`, the loop of
+    ``scipy.optimize.minimize``), minimising minus the log posterior.
     """
+    from .lbfgsb import steps
+
     lo, hi = bounds
     history = list(run.history)
     best = [run.value, run.u, run.loglik]
     start = len(history)
     trail: list[float] = []
-
-    def objective(z):
-        value, g, ll, leader, known = request(z)
-        if not np.isfinite(value):       # evidence impossible under these parameters
-            return 1e300, np.zeros_like(z)
-        history.append(value)
-        if value > best[0]:
-            best[:] = [value, z.copy(), ll]
-        spent = len(history) - start
-        if (spent >= patience and best[0] < leader - margin) or (
-                spent >= late[0] and best[0] < leader - late[1]):
-            raise _Abandon("trailing")
-        trail.append(best[0])
-        if len(trail) > 10 and trail[-1] - trail[-11] < 0.05 and any(
-                abs(best[0] - other) < 0.05 for other in known):
-            raise _Abandon("duplicate")
-        return -value, -g
-
     z0 = np.clip(run.u, lo, hi)
+    search = steps(z0, lo, hi, maxiter=max_iter, ftol=ftol, gtol=gtol, maxcor=maxcor)
+    why = ""
     try:
-        res = optimize.minimize(objective, z0, jac=True, method="L-BFGS-B",
-                                bounds=list(zip(lo, hi)),
-                                options={"maxiter": max_iter, "ftol": ftol, "gtol": gtol,
-                                         "maxcor": maxcor})
-    except _Abandon as why:
-        log.info("restart abandoned (%s) at log posterior %.2f", why.args[0], best[0])
-        return Climb(best[1], best[0], best[2], run.iterations + len(history) - start, False,
-                     tuple(history), why.args[0])
-    if best[1] is None or not np.isfinite(best[0]):
-        return Climb(z0, -math.inf, -math.inf, run.iterations + int(res.nit), False,
-                     tuple(history))
-    return Climb(best[1], best[0], best[2], run.iterations + int(res.nit), bool(res.success),
-                 tuple(history))
+        z = next(search)
+        while True:
+            value, g, ll, leader, known = yield z
+            if not np.isfinite(value):       # evidence impossible under these parameters
+                z = search.send((1e300, np.zeros_like(z)))
+                continue
+            history.append(value)
+            if value > best[0]:
+                best[:] = [value, z.copy(), ll]
+            spent = len(history) - start
+            if (spent >= patience and best[0] < leader - margin) or (
+                    spent >= late[0] and best[0] < leader - late[1]):
+                why = "trailing"
+                break
+            trail.append(best[0])
+            if len(trail) > 10 and trail[-1] - trail[-11] < 0.05 and any(
+                    abs(best[0] - other) < 0.05 for other in known):
+                why = "duplicate"
+                break
+            if stall is not None and len(trail) > stall[0] and (
+                    trail[-1] - trail[-1 - stall[0]] < stall[1]):
+                why = "stalled"
+                break
+            z = search.send((-value, -g))
+    except StopIteration as done:
+        _, _, nit, success, _ = done.value
+        if best[1] is None or not np.isfinite(best[0]):
+            return Climb(z0, -math.inf, -math.inf, run.iterations + nit, False, tuple(history))
+        return Climb(best[1], best[0], best[2], run.iterations + nit, success, tuple(history))
+    log.info("restart abandoned (%s) at log posterior %.2f", why, best[0])
+    return Climb(best[1], best[0], best[2], run.iterations + len(history) - start,
+                 why == "stalled", tuple(history), why)
 
 
 __all__ = ["Climb", "Objective", "climb", "fit", "resolve_advice", "resolve_population",

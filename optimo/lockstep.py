@@ -22,12 +22,13 @@ class _Aborted(BaseException):
 
 
 class _Slot:
-    __slots__ = ("point", "waiting", "reply", "answered", "done", "result", "error")
+    __slots__ = ("point", "waiting", "reply", "done", "result", "error", "answered")
 
     def __init__(self) -> None:
         self.point = None
-        self.waiting = self.answered = self.done = False
+        self.waiting = self.done = False
         self.reply = self.result = self.error = None
+        self.answered = threading.Event()
 
 
 def lockstep(searches: Sequence[Callable[[Callable[[Any], Any]], Any]],
@@ -39,23 +40,34 @@ def lockstep(searches: Sequence[Callable[[Callable[[Any], Any]], Any]],
     gets the indices of the searches that posted and their points, and returns one reply per
     point. An exception raised by a search is re-raised here (the first in order) after all
     searches have ended; one raised by ``evaluate`` ends every search and is re-raised.
+
+    A round waits until every live search has posted or finished; each search waits on its own
+    event, so a round costs O(searches), and hundreds of searches (a cohort's users) run side
+    by side.
     """
     slots = [_Slot() for _ in searches]
     cond = threading.Condition()
     failure: list[BaseException] = []
+    # searches of this round that have neither posted a point nor finished
+    pending = [len(slots)]
+
+    def arrive() -> None:           # under cond
+        pending[0] -= 1
+        if pending[0] == 0:
+            cond.notify()
 
     def requester(slot: _Slot):
         def request(point):
+            if failure:                       # the run is being unwound
+                raise _Aborted
+            slot.answered.clear()
             with cond:
-                if failure:                   # the run is being unwound
-                    raise _Aborted
                 slot.point, slot.waiting = point, True
-                cond.notify_all()
-                cond.wait_for(lambda: slot.answered)
-                slot.answered = False
-                if failure:
-                    raise _Aborted
-                return slot.reply
+                arrive()
+            slot.answered.wait()
+            if failure:
+                raise _Aborted
+            return slot.reply
         return request
 
     def runner(search, slot: _Slot) -> None:
@@ -68,7 +80,7 @@ def lockstep(searches: Sequence[Callable[[Callable[[Any], Any]], Any]],
         finally:
             with cond:
                 slot.done = True
-                cond.notify_all()
+                arrive()
 
     threads = [threading.Thread(target=runner, args=(s, slot), daemon=True)
                for s, slot in zip(searches, slots)]
@@ -77,7 +89,7 @@ def lockstep(searches: Sequence[Callable[[Callable[[Any], Any]], Any]],
     try:
         while True:
             with cond:
-                cond.wait_for(lambda: all(s.done or s.waiting for s in slots))
+                cond.wait_for(lambda: pending[0] == 0)
                 live = [n for n, s in enumerate(slots) if s.waiting and not s.done]
                 if not live:
                     break
@@ -91,9 +103,11 @@ def lockstep(searches: Sequence[Callable[[Callable[[Any], Any]], Any]],
                 failure.append(exc)
                 replies = [None] * len(live)
             with cond:
+                pending[0] = len(live)
                 for n, reply in zip(live, replies):
-                    slots[n].reply, slots[n].waiting, slots[n].answered = reply, False, True
-                cond.notify_all()
+                    slots[n].reply, slots[n].waiting = reply, False
+            for n in live:
+                slots[n].answered.set()
             if failure:
                 break
     except BaseException as exc:  # noqa: BLE001 (an interrupt while waiting: unwind the searches)
@@ -102,9 +116,9 @@ def lockstep(searches: Sequence[Callable[[Callable[[Any], Any]], Any]],
         if failure:                # release every search still waiting for a reply
             with cond:
                 for slot in slots:
-                    if slot.waiting:
-                        slot.waiting, slot.answered = False, True
-                cond.notify_all()
+                    slot.waiting = False
+            for slot in slots:
+                slot.answered.set()
         for t in threads:
             t.join()
     if failure:
@@ -113,3 +127,40 @@ def lockstep(searches: Sequence[Callable[[Callable[[Any], Any]], Any]],
         if slot.error is not None:
             raise slot.error
     return [slot.result for slot in slots]
+
+
+def lockstep_steps(searches: Sequence[Any],
+                   evaluate: Callable[[list[int], list[Any]], Sequence[Any]],
+                   done: Callable[[int, Any], None] | None = None) -> list:
+    """:func:`lockstep` for searches written as generators, in this thread.
+
+    Each search yields the point it wants evaluated and is sent the reply; its return value
+    (``StopIteration.value``) is its result. Every round, the searches still running have
+    posted one point each; ``evaluate(indices, points)`` answers them all, as in
+    :func:`lockstep`, and the same searches give the same rounds and results as there.
+    ``done(index, result)`` is called as each search ends, before the next round.
+    """
+    searches = list(searches)
+    results: list[Any] = [None] * len(searches)
+    points: dict[int, Any] = {}
+    for n, gen in enumerate(searches):
+        try:
+            points[n] = next(gen)
+        except StopIteration as end:
+            results[n] = end.value
+            if done is not None:
+                done(n, end.value)
+    while points:
+        live = sorted(points)
+        replies = list(evaluate(live, [points[n] for n in live]))
+        if len(replies) != len(live):
+            raise ValueError(f"evaluate returned {len(replies)} replies for {len(live)} points")
+        for n, reply in zip(live, replies):
+            try:
+                points[n] = searches[n].send(reply)
+            except StopIteration as end:
+                del points[n]
+                results[n] = end.value
+                if done is not None:
+                    done(n, end.value)
+    return results
