@@ -49,8 +49,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from .beliefs import ImpossibleEvidenceError
 from .evidence import Evidence
-from .fitting import Objective, fit, resolve_advice, resolve_population, resolve_reversion
+from .fitting import POLISH_STALL, fit, resolve_advice, resolve_population, resolve_reversion
+from .many import ManyObjective, fit_many, template_objective
 from .model import OPTIMo
 from .params import PERSONAL
 from .population import NAMES, Population, from_natural, natural_bounds
@@ -58,6 +60,12 @@ from .population import NAMES, Population, from_natural, natural_bounds
 log = logging.getLogger(__name__)
 
 _SIZE = len(PERSONAL)
+#: Spreads (multiples of the hyperprior's) among which ``spread="cv"`` chooses.
+SPREADS = (0.1, 0.25, 0.5, 1.0)
+#: Resolution of the pooled fits' refinement before their polish at full resolution.
+REFINE_BINS = 100
+#: The spread (a multiple of the hyperprior's) from which ``spread="eb"`` starts its rounds.
+EB_START = 0.25
 #: The coordinates after Θ's, in the order of :data:`~optimo.population.NAMES`.
 _EXTRA = ("sigma_t", "sigma_f", "w_tr", "w_ti")
 #: Central-difference step of the Hessian, in natural units.
@@ -121,7 +129,9 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
                tol: float = 0.05,
                pooled: bool = True, prior=None, progress: bool = False,
                w_tr: float | str | None = None, w_ti: float | str | None = None,
-               prior_sd: dict[str, float] | None = None) -> CohortFit:
+               prior_sd: dict[str, float] | None = None, alone: bool = True,
+               spread: str | float = "cv",
+               stall: tuple[int, float] | None = (10, 1e-4)) -> CohortFit:
     """Learn a population from a cohort and personalise every user under it (empirical Bayes).
 
     Parameters
@@ -129,17 +139,17 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
     train : mapping
         User -> training :class:`~optimo.Evidence`.
     restarts : int
-        Random restarts of each user's first fit.
+        Random restarts of the pooled fit and of each user's fit alone.
     seed : int or None
-        Seed of the restarts (user j's restarts use a child of ``SeedSequence(seed)`` spawned
-        in the mapping's order).
+        Seed of the restarts (the pooled fit's generator is built from it; user j's restarts
+        alone use a child of ``SeedSequence(seed)`` spawned in the mapping's order).
     jobs : int
-        Processes over which users are spread (1: in this process). The result is the same for
-        every value.
+        Threads the likelihood engine spreads users over. The result is the same for every
+        value.
     population : Population or "default"
-        The hyperprior and starting point: the default population for the window, or another
-        population (e.g. from an earlier study). The population mean has the hyperprior's
-        distribution, and each log spread a unit Gaussian around the hyperprior's.
+        The hyperprior: the default population for the window, or another population (e.g.
+        from an earlier study). The population mean has the hyperprior's distribution, and
+        each log spread a unit Gaussian around the hyperprior's.
     window_s, sigma_t, sigma_f, w_tr, w_ti :
         As in :func:`optimo.fit`. A fixed noise scale, reversion rate or intervention change is
         shared by the cohort; one given as ``"fit"`` is estimated per user, and its distribution
@@ -151,7 +161,8 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
         likelihood, so a parameter they hold near 0 (the comparison's "adv" family holds w_it)
         is held there in the population too.
     bins, coarse_bins :
-        Histogram bins of the fits, as in :func:`optimo.fit`.
+        Histogram bins. The rounds run at ``coarse_bins`` (``bins`` when None); the pooled fit,
+        the users alone and the users' final models climb at ``bins``.
     max_rounds : int
         Cap on rounds of personalisation and empirical-Bayes updates.
     tol : float
@@ -159,11 +170,21 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
         deviations since the round before, and the population mean by less than ``tol``
         population standard deviations.
     pooled : bool
-        Also fit one Θ to all users together (``CohortFit.pooled``; None when False).
+        Keep the pooled fit as ``CohortFit.pooled`` (it is always made: it starts the rounds).
     prior : Belief, optional
         Prior over t_0 of every sequence.
     progress : bool
-        Show a progress bar per round (tqdm).
+        Log each round at INFO level (the rounds are batched over users).
+    alone : bool
+        Also fit every user under the hyperprior alone, with restarts (``CohortFit.alone``).
+    spread : "cv", "eb" or float
+        How wide the population is around its centre (the pooled fit), as a multiple of the
+        hyperprior's spread: ``"cv"`` chooses the multiple among :data:`SPREADS` by how well
+        the users fitted under it forecast the reports of their last training session from
+        the sessions before (forward chaining; never the test sessions); ``"eb"`` learns the
+        spread of every parameter by empirical Bayes (module docstring); a number fixes it.
+    stall : (int, float) or None
+        Early stopping of the users' climbs (:func:`optimo.fitting._ascend_steps`).
 
     Returns
     -------
@@ -186,48 +207,143 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
     began = time.perf_counter()
     users = list(train)
     seqs = [train[u] for u in users]
-    seeds = np.random.SeedSequence(seed).spawn(len(users))
     options = dict(window_s=window_s, sigma_t="fit" if fit_noise[0] else start_t,
-                   sigma_f="fit" if fit_noise[1] else start_f, bins=bins, prior=prior,
+                   sigma_f="fit" if fit_noise[1] else start_f, prior=prior,
                    w_tr="fit" if fit_reversion else start_r,
                    w_ti="fit" if fit_advice else start_a, prior_sd=dict(prior_sd or {}))
-    # the rounds' populations carry a fixed reversion rate and intervention change, so their
-    # centres start users there
-    pop = hyper
+    # the rounds' populations carry a fixed reversion rate and intervention change
+    base = hyper
     if (hyper.w_tr, hyper.w_ti) != (start_r, start_a):
-        pop = dataclasses.replace(hyper, w_tr=start_r, w_ti=start_a)
-    history = []
-    models: list[OPTIMo] = []
+        base = dataclasses.replace(hyper, w_tr=start_r, w_ti=start_a)
+    work = coarse_bins if coarse_bins is not None and coarse_bins < bins else bins
+    from threadpoolctl import threadpool_limits
+
+    # 1. one Θ for everyone: where the rounds start (on one BLAS thread, as every fit here, so
+    # that the result does not depend on jobs)
+    with threadpool_limits(limits=1):
+        pooled_model = _pooled(seqs, restarts, seed, hyper, bins, coarse_bins, options, jobs,
+                               stall)
+    pooled_seconds = time.perf_counter() - began
+    template, _, _ = template_objective(seqs[:1], base, **_template_options(options), bins=work)
+    size = template.size
+    free = template.free
+    u_pool = template.point(pooled_model.params)
+    alone_models = {}
+    if alone:
+        solo = fit_many(seqs, restarts=restarts, seed=seed, population=hyper, bins=bins,
+                        coarse_bins=coarse_bins, threads=jobs, **options)
+        alone_models = dict(zip(users, solo.models))
+    mean = base.mean.copy()
+    mean[:size] = np.where(free, u_pool, base.mean[:size])
+    history: list[dict] = []
     pictures: list[_Picture] = []
-    predicted: list[np.ndarray] | None = None
-    previous: list[_Picture] = []
-    step = last = None
     rounds = 0
-    for rounds in range(1, max_rounds + 1):  # noqa: B007 (reported after the loop)
-        round_began = time.perf_counter()
-        tasks = []
-        for j, ev in enumerate(seqs):
-            if predicted is None:
-                kw = dict(restarts=restarts, seed=np.random.default_rng(seeds[j]),
-                          coarse_bins=coarse_bins)
-            else:   # one climb, at full resolution, from the predicted optimum
-                start = _params(predicted[j], pop, options)
-                kw = dict(restarts=0, init=[start], coarse_bins=None)
-            tasks.append((ev, pop, {**options, **kw}))
-        out = _run(tasks, jobs, progress, f"cohort round {rounds}")
-        models = [m for m, _ in out]
-        if predicted is None:
-            alone = {u: m for u, m in zip(users, models)}
-        pictures = [p for _, p in out]
-        if previous:
-            moved = max(_mahalanobis(p.u, q.u, p.curv, pop) for p, q in zip(pictures, previous))
+    choice: dict = {}
+    tools = dict(seqs=seqs, template=template, base=base, options=options, work=work,
+                 stall=stall, jobs=jobs)
+    if spread == "eb":
+        pop, fits, pictures, history, rounds = _rounds(
+            Population(mean, base.sd * EB_START, window_s, base.sigma_t, base.sigma_f,
+                       len(users), "cohort", {}, base.w_tr, base.w_ti),
+            dataclasses.replace(base, mean=mean), max_rounds, tol, progress, **tools)
+        scale = None
+    else:
+        if spread == "cv":
+            scale, choice = _choose_spread(train, users, restarts, seed, hyper, coarse_bins,
+                                           bins, **tools)
+        elif (isinstance(spread, (int, float)) and not isinstance(spread, bool)
+              and math.isfinite(spread) and spread > 0):
+            scale = float(spread)
         else:
-            moved = math.inf
+            raise ValueError(f"spread must be 'cv', 'eb' or a positive number, got {spread!r}")
+        pop = Population(mean, base.sd * scale, window_s, base.sigma_t, base.sigma_f,
+                         len(users), "cohort", {}, base.w_tr, base.w_ti)
+        fits = fit_many(seqs, priors=[pop] * len(seqs), starts=[[u_pool] for _ in seqs],
+                        population=base, bins=work, coarse_bins=None, stall=stall,
+                        threads=jobs, **options)
+        pictures = _pictures(seqs, [template.point(m.params) for m in fits.models], pop,
+                             template, work, prior, jobs)
+    centre = from_natural(pop.mean)
+    sigma_t = float(centre[10]) if fit_noise[0] else start_t
+    sigma_f = float(centre[11]) if fit_noise[1] else start_f
+    w_tr = float(centre[12]) if fit_reversion else start_r
+    w_ti = float(centre[13]) if fit_advice else start_a
+    converged = bool(not history or (history[-1]["users_moved"] < tol
+                                      and history[-1]["mean_shift"] < tol))
+    pop = Population(pop.mean, pop.sd, window_s, sigma_t, sigma_f, len(users), "cohort", {
+        "mean_se": _mean_se(pictures, pop, hyper).tolist(),
+        "centre": "pooled", "spread": "eb" if scale is None else scale, "spread_choice": choice,
+        "rounds": rounds, "converged": converged,
+        "history": history, "w_tr_fitted": fit_reversion, "w_ti_fitted": fit_advice,
+    }, w_tr, w_ti)
+    # 3. every user's model: one climb at full resolution under the learned population
+    final = fit_many(seqs, priors=[pop] * len(seqs),
+                     starts=[[template.point(m.params)] for m in fits.models],
+                     population=base, bins=bins, coarse_bins=None, stall=stall, threads=jobs,
+                     **options)
+    user_models = dict(zip(users, final.models))
+    summary = {
+        "users": len(users),
+        "steps": {str(u): len(train[u]) for u in users},
+        "window_s": window_s, "sigma_t": sigma_t, "sigma_f": sigma_f,
+        "noise_fitted": [n for n, f in zip(("sigma_t", "sigma_f"), fit_noise) if f],
+        "w_tr": w_tr, "w_tr_fitted": fit_reversion,
+        "w_ti": w_ti, "w_ti_fitted": fit_advice, "prior_sd": dict(prior_sd or {}),
+        "bins": bins, "round_bins": work, "restarts": restarts, "rounds": rounds,
+        "converged": pop.summary["converged"],
+        "history": history,
+        "hyperprior": hyper.source,
+        "centre": "pooled", "spread": "eb" if scale is None else scale,
+        "spread_choice": choice,
+        "on_bounds": {str(u): m.summary["on_bounds"] for u, m in user_models.items()
+                      if m.summary.get("on_bounds")},
+        "pooled_seconds": pooled_seconds,
+        "seconds": time.perf_counter() - began,
+    }
+    if scale is None and not summary["converged"]:
+        log.warning("the cohort fit stopped after %d rounds without meeting tol=%g", rounds, tol)
+    return CohortFit(pop, user_models, pooled_model if pooled else None, summary, alone_models)
+
+
+def _pooled(seqs, restarts, seed, hyper, bins, coarse_bins, options, jobs, stall) -> OPTIMo:
+    """One Θ for all users: the MAP under the hyperprior (restarts), refined by maximum
+    likelihood from there (the hyperprior is a prior for one user's Θ on the window's scale;
+    the pooled likelihood holds every user's data, and where windows are trials of a
+    turn-based study that scale is wrong too). What the fit keeps fixed stays fixed."""
+    mid = min(REFINE_BINS, bins)
+    start = fit(seqs, restarts=restarts, seed=seed, population=hyper, bins=bins,
+                coarse_bins=coarse_bins, refine_bins=mid, threads=jobs, **options)
+    fixed = {n: getattr(start.params, n) for n in _EXTRA if options.get(n) != "fit"}
+    ml = fit(seqs, restarts=0, population=None, init=[start.params], bins=mid,
+             coarse_bins=None, threads=jobs, **{**options, **fixed})
+    if mid < bins:           # the optimum moves little between resolutions: a short polish
+        ml = fit(seqs, restarts=0, population=None, init=[ml.params], bins=bins,
+                 coarse_bins=None, threads=jobs, stall=POLISH_STALL, **{**options, **fixed})
+    return OPTIMo(ml.params, ml.backend, ml.window_s, {**ml.summary, "map": start.summary},
+                  hyper)
+
+
+def _rounds(pop, hyper, max_rounds, tol, progress, *, seqs, template, base, options, work,
+            stall, jobs):
+    """Empirical Bayes (``spread="eb"``): rounds of the users' MAP fits under the population,
+    their pictures and one EM step, until neither the users nor the population move."""
+    size = template.size
+    starts = [pop.mean[:size].copy() for _ in seqs]
+    history, previous, pictures = [], [], []
+    step = np.ones(size)
+    last = np.zeros(size)
+    rounds, fits = 0, None
+    for rounds in range(1, max_rounds + 1):  # noqa: B007 (returned)
+        round_began = time.perf_counter()
+        fits = fit_many(seqs, priors=[pop] * len(seqs), starts=[[u] for u in starts],
+                        population=base, bins=work, coarse_bins=None, stall=stall,
+                        threads=jobs, **options)
+        optima = [template.point(m.params) for m in fits.models]
+        pictures = _pictures(seqs, optima, pop, template, work, options["prior"], jobs)
+        moved = (max(_mahalanobis(p.u, q.u, p.curv, pop) for p, q in zip(pictures, previous))
+                 if previous else math.inf)
         previous = pictures
-        size = pictures[0].u.size
-        if step is None:
-            step, last = np.ones(size), np.zeros(size)
-        new, predicted = _empirical_bayes(pictures, pop, hyper, step)
+        new, predicted = _em_step(pictures, pop, hyper, step)
         moves = (new.mean[:size] - pop.mean[:size]) / pop.sd[:size]
         shift = float(np.max(np.abs(moves)))
         # a coordinate whose mean turned back takes half steps from now on
@@ -236,131 +352,137 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
         history.append({"round": rounds, "users_moved": moved, "mean_shift": shift,
                         "loglik": float(sum(p.loglik for p in pictures)),
                         "seconds": time.perf_counter() - round_began})
-        log.info("cohort round %d: users moved up to %.3g posterior sd, population mean "
-                 "%.3g sd", rounds, moved, shift)
-        converged = moved < tol and shift < tol
+        log.log(logging.INFO if progress else logging.DEBUG,
+                "cohort round %d: users moved up to %.3g posterior sd, population mean "
+                "%.3g sd (%.1f s)", rounds, moved, shift, history[-1]["seconds"])
         pop = new
-        if converged:
+        starts = [np.clip(u, *template.bounds()) for u in predicted]
+        if moved < tol and shift < tol:
             break
-    centre = from_natural(pop.mean)
-    sigma_t = float(centre[10]) if fit_noise[0] else start_t
-    sigma_f = float(centre[11]) if fit_noise[1] else start_f
-    w_tr = float(centre[12]) if fit_reversion else start_r
-    w_ti = float(centre[13]) if fit_advice else start_a
-    pop = Population(pop.mean, pop.sd, window_s, sigma_t, sigma_f, len(users), "cohort", {
-        "mean_se": _mean_se(pictures, pop, hyper).tolist(),
-        "rounds": rounds, "converged": bool(history[-1]["users_moved"] < tol
-                                            and history[-1]["mean_shift"] < tol),
-        "history": history, "w_tr_fitted": fit_reversion, "w_ti_fitted": fit_advice,
-    }, w_tr, w_ti)
-    # each user's model is the last round's fit; its prior was the population before the last
-    # update, which the rounds' stopping rule makes indistinguishable from the final one
-    user_models = {u: m for u, m in zip(users, models)}
-    pooled_model = None
-    pooled_began = time.perf_counter()
-    if pooled:
-        # the population centre is a good start: the pooled optimum is nearby (one climb)
-        pooled_model = fit(seqs, restarts=0, population=hyper, coarse_bins=None,
-                           init=[pop.centre()], **options)
-    summary = {
-        "users": len(users),
-        "steps": {str(u): len(train[u]) for u in users},
-        "window_s": window_s, "sigma_t": sigma_t, "sigma_f": sigma_f,
-        "noise_fitted": [n for n, f in zip(("sigma_t", "sigma_f"), fit_noise) if f],
-        "w_tr": w_tr, "w_tr_fitted": fit_reversion,
-        "w_ti": w_ti, "w_ti_fitted": fit_advice, "prior_sd": dict(prior_sd or {}),
-        "bins": bins, "restarts": restarts, "rounds": rounds,
-        "converged": pop.summary["converged"],
-        "history": history,
-        "hyperprior": hyper.source,
-        "on_bounds": {str(u): m.summary["on_bounds"] for u, m in user_models.items()
-                      if m.summary.get("on_bounds")},
-        "pooled_seconds": time.perf_counter() - pooled_began,
-        "seconds": time.perf_counter() - began,
-    }
-    if not summary["converged"]:
-        log.warning("the cohort fit stopped after %d rounds without meeting tol=%g", rounds, tol)
-    return CohortFit(pop, user_models, pooled_model, summary, alone)
+    return pop, fits, pictures, history, rounds
 
 
-def _params(u: np.ndarray, pop: Population, options: dict):
-    """Parameters at natural point ``u`` (10, 12, 13 or 14 coordinates); the noise scales,
-    reversion rate and intervention change the fits keep fixed are the population's
-    (``options`` says which); with an intervention change, ``w_id = -w_it``."""
-    theta = from_natural(u)
-    values = dict(zip(PERSONAL, theta[:_SIZE].tolist()))
-    for j, name in enumerate(_EXTRA):
-        if u.size > _SIZE + j and options.get(name) == "fit":
-            values[name] = float(theta[_SIZE + j])
-    if options.get("w_ti") == "fit" or pop.w_ti != 0.0:
-        values["w_id"] = -values["w_it"]
-    return pop.centre().replace(**values)
+def _choose_spread(train, users, restarts, seed, hyper, coarse_bins, bins, *, seqs, template,
+                   base, options, work, stall, jobs) -> tuple[float, dict]:
+    """The spread of :data:`SPREADS` whose users forecast their last training session best.
+
+    Forward chaining: the pooled centre and every user are fitted to the sessions before
+    each user's last training session, and the squared error of the predictive mean of that
+    session's reports is summed over users. Users with one session only help fit the centre.
+    With fewer than three users to score, :data:`EB_START` is taken."""
+    inner, held = [], []
+    for u in users:
+        ev = train[u]
+        if len(ev.session_ids) >= 2:
+            inner.append(ev.sessions(0, -1))
+            held.append(ev.sessions(-1))
+        else:
+            inner.append(ev)
+            held.append(None)
+    scored = [n for n, h in enumerate(held) if h is not None and np.isfinite(h.f).any()]
+    if len(scored) < 3:
+        return EB_START, {"fold": "none", "reason": f"{len(scored)} users with a later "
+                                                    f"session to forecast"}
+    pooled = _pooled(inner, restarts, seed, hyper, bins, coarse_bins, options, jobs, stall)
+    u_pool = template.point(pooled.params)
+    mean = base.mean.copy()
+    mean[:template.size] = np.where(template.free, u_pool, base.mean[:template.size])
+    errors = {0.0: _forecast_sse([pooled] * len(inner), inner, held, scored)}
+    for scale in SPREADS:
+        pop = Population(mean, base.sd * scale, base.window_s, base.sigma_t, base.sigma_f,
+                         len(users), "cohort", {}, base.w_tr, base.w_ti)
+        fits = fit_many(inner, priors=[pop] * len(inner), starts=[[u_pool] for _ in inner],
+                        population=base, bins=work, coarse_bins=None, stall=stall,
+                        threads=jobs, **options)
+        errors[scale] = _forecast_sse(fits.models, inner, held, scored)
+    reports = sum(int(np.count_nonzero(np.isfinite(held[n].f))) for n in scored)
+    best = min(SPREADS, key=lambda x: (errors[x], x))
+    return best, {"fold": "last training session", "users": len(scored), "reports": reports,
+                  "rmse": {str(k): math.sqrt(v / reports) for k, v in errors.items()},
+                  "chosen": best}
 
 
-def _run(tasks, jobs: int, progress: bool, desc: str):
-    """Personalise every (evidence, population, options) task, in order."""
-    if jobs == 1 or len(tasks) == 1:
-        it = tasks
-        if progress:
-            from tqdm import tqdm
-
-            it = tqdm(tasks, desc=desc, unit="user", leave=False)
-        return [_personalise(*t) for t in it]
-    from joblib import Parallel, delayed
-
-    return Parallel(n_jobs=min(jobs, len(tasks)), verbose=0)(
-        delayed(_personalise)(*t) for t in tasks)
-
-
-def _personalise(ev: Evidence, pop: Population, options: dict) -> tuple[OPTIMo, _Picture]:
-    """One user's MAP fit under ``pop`` and the quadratic picture of its log-likelihood.
-
-    On one BLAS thread, in this process or a worker alike: matrix products split over another
-    number of threads sum in another order, and the fits would then agree across ``jobs`` only
-    to rounding (see :mod:`datasets.studies.parallel`).
-    """
-    from threadpoolctl import threadpool_limits
-
-    with threadpool_limits(limits=1):
-        model = fit(ev, population=pop, **options)
-        fit_noise = (options["sigma_t"] == "fit", options["sigma_f"] == "fit")
-        objective = Objective([ev], options["bins"], model.params.sigma_t, model.params.sigma_f,
-                              options.get("prior"), pop, options.get("prior_sd") or {},
-                              fit_noise, w_tr=model.params.w_tr,
-                              fit_reversion=options.get("w_tr") == "fit",
-                              w_ti=model.params.w_ti, fit_advice=options.get("w_ti") == "fit")
-        return model, _picture(objective, objective.point(model.params))
+def _forecast_sse(models, inner, held, scored) -> float:
+    """Summed squared error of the predictive mean of the held-out reports, each user's
+    forecast made from their filtered belief at the end of their inner sessions."""
+    total = 0.0
+    for n in scored:
+        model, ev = models[n], held[n]
+        try:
+            last = model.filter(inner[n]).last
+            pred = model.predict(ev, "f", prior=last)
+        except ImpossibleEvidenceError:
+            return math.inf
+        seen = np.isfinite(ev.f)
+        mean = pred.probs[seen] @ pred.outcomes
+        total += float(np.sum((mean - ev.f[seen]) ** 2))
+    return total
 
 
-def _picture(objective: Objective, u: np.ndarray) -> _Picture:
-    """Gradient and curvature at ``u`` (central differences, one batch) of the user's own
-    objective without the population: the log-likelihood and any ``prior_sd`` terms."""
+def _template_options(options: dict) -> dict:
+    return {k: options[k] for k in ("window_s", "sigma_t", "sigma_f", "w_tr", "w_ti",
+                                    "prior_sd", "prior")}
+
+
+def _pictures(seqs, optima, pop: Population, template, bins: int, prior,
+              threads: int) -> list[_Picture]:
+    """Every user's picture (:class:`_Picture`) at their optimum: the gradient and curvature,
+    by central differences of the exact gradient in one batched evaluation, of the user's own
+    objective without the population (the log-likelihood and any ``prior_sd`` terms)."""
+    n = optima[0].size
+    lo, hi = template.bounds()
+    steps = np.eye(n) * _H_STEP
+    points, gids = [], []
+    for g, u in enumerate(optima):
+        points.append(np.vstack([u, np.clip(u + steps, lo, hi), np.clip(u - steps, lo, hi)]))
+        gids.append(np.full(2 * n + 1, g))
+    points, gids = np.vstack(points), np.concatenate(gids)
+    objective = ManyObjective(seqs, bins, template, [pop] * len(seqs), prior, threads)
+    _, grad, ll = objective(points, gids)
+    grad = grad - pop.log_density(points, template.free)[1]
+    out = []
+    for g, u in enumerate(optima):
+        rows = slice(g * (2 * n + 1), (g + 1) * (2 * n + 1))
+        out.append(_curvature(u, points[rows], grad[rows], float(ll[rows][0])))
+    return out
+
+
+def _picture(objective, u: np.ndarray) -> _Picture:
+    """One user's picture at ``u`` from an :class:`optimo.fitting.Objective` (its own
+    objective without its population: the log-likelihood and any ``prior_sd`` terms)."""
     n = u.size
     lo, hi = objective.bounds()
     steps = np.eye(n) * _H_STEP
     points = np.vstack([u, np.clip(u + steps, lo, hi), np.clip(u - steps, lo, hi)])
-    value, grad, ll = objective(points)
+    _, grad, ll = objective(points)
     if objective.population is not None:
         grad = grad - objective.population.log_density(points, objective.free)[1]
-    g = grad
+    return _curvature(u, points, grad, float(ll[0]))
+
+
+def _curvature(u: np.ndarray, points: np.ndarray, grad: np.ndarray, loglik: float) -> _Picture:
+    """A picture from the gradients at u and at u +- one step along each coordinate."""
+    n = u.size
     width = (points[1:n + 1] - points[n + 1:]).diagonal()
-    hess = (g[1:n + 1] - g[n + 1:]) / np.where(width > 0, width, 1.0)[:, None]
+    hess = (grad[1:n + 1] - grad[n + 1:]) / np.where(width > 0, width, 1.0)[:, None]
     hess = np.where(np.isfinite(hess), hess, 0.0)
     hess = 0.5 * (hess + hess.T)
     # Where the log-likelihood is flat or bends upwards, a quadratic would extrapolate its
     # slope without end; the picture says there what is known locally -- nothing -- and keeps
     # curvature and slope in the directions the data inform.
     vals, vecs = np.linalg.eigh(-hess)
-    keep = vecs[:, vals > 1e-9 * max(1.0, float(vals.max()))]
-    curv = (keep * vals[vals > 1e-9 * max(1.0, float(vals.max()))]) @ keep.T
-    slope = np.where(np.isfinite(g[0]), g[0], 0.0)
-    return _Picture(u=u.copy(), grad=keep @ (keep.T @ slope), curv=curv, loglik=float(ll[0]))
+    keep = vals > 1e-9 * max(1.0, float(vals.max()))
+    basis = vecs[:, keep]
+    curv = (basis * vals[keep]) @ basis.T
+    slope = np.where(np.isfinite(grad[0]), grad[0], 0.0)
+    return _Picture(u=u.copy(), grad=basis @ (basis.T @ slope), curv=curv, loglik=loglik)
 
 
 def _empirical_bayes(pictures: list[_Picture], pop: Population, hyper: Population,
                      step: np.ndarray | None = None):
     """The population that maximises the users' Laplace marginal likelihood under the
-    hyperprior, and each user's predicted optimum (posterior mean) under it.
+    hyperprior outright, and each user's predicted optimum (posterior mean) under it: the
+    fixed point of :func:`_em_step`, which the rounds take one step at a time (see there why).
 
     With a quadratic picture q_j(u) = l_j + g_j.(u - u_j) - (u - u_j)' C_j (u - u_j) / 2 and
     u ~ N(mu, diag(tau^2)), the integral of exp(q_j) over the prior is Gaussian: with
@@ -429,6 +551,104 @@ def _empirical_bayes(pictures: list[_Picture], pop: Population, hyper: Populatio
     new = Population(mean, sd, pop.window_s, pop.sigma_t, pop.sigma_f, n, "cohort", {},
                      pop.w_tr, pop.w_ti)
     return new, list(means)
+
+
+def _em_step(pictures: list[_Picture], pop: Population, hyper: Population,
+             step: np.ndarray | None = None):
+    """One EM step of the users' Laplace marginal likelihood of the population (mu, tau) under
+    the hyperprior, and each user's predicted optimum (posterior mean) under the new population.
+
+    With a quadratic picture q_j(u) = l_j + g_j.(u - u_j) - (u - u_j)' C_j (u - u_j) / 2 and
+    u ~ N(mu, diag(tau^2)), user j's posterior is Gaussian with precision A_j = C_j + P
+    (P = diag(1 / tau^2)) and mean m_j = A_j^-1 (C_j u_j + g_j + P mu). The E step takes them
+    under the current population; the M step sets
+
+        mu_k = (sum_j m_jk / tau_k^2 + mean0_k / sd0_k^2) / (n / tau_k^2 + 1 / sd0_k^2)
+
+    and maximises -n log tau_k - S_k / (2 tau_k^2) - (log tau_k - log sd0_k)^2 / 2 over
+    log tau_k, with S_k = sum_j (m_jk - mu_k)^2 + (A_j^-1)_kk (a concave function: Newton's
+    method), alternating the two to convergence; the hyperprior is the default population's,
+    mu_k ~ N(mean0_k, sd0_k^2) and log tau_k ~ N(log sd0_k, 1), so a parameter no user's data
+    inform stays where the hyperprior puts it.
+
+    Each step raises the marginal likelihood of the pictures, and the steps converge to its
+    maximum (the tests check both). One step per round, with the pictures drawn again at the
+    users' new optima in between, keeps the update where the pictures hold: maximising the
+    closed form of the marginal outright extrapolates the local pictures far beyond the users'
+    optima, and on short sequences (five reports per user) it sent the population to the
+    bounds of the noise scales and to spreads of 1e-6.
+
+    ``step`` (per coordinate, in (0, 1]) moves (mu, log tau) only that fraction of the way from
+    the current population: a coordinate whose update turned back between rounds is damped.
+    """
+    n, size = len(pictures), pictures[0].u.size
+    mu0, sd0 = hyper.mean[:size], hyper.sd[:size]
+    curv = np.stack([p.curv for p in pictures])                          # (n, S, S)
+    u = np.stack([p.u for p in pictures])                                # (n, S)
+    g = np.stack([p.grad for p in pictures])
+    cu = np.einsum("nij,nj->ni", curv, u)
+    lo, hi = natural_bounds(size)
+
+    def posterior(mu, tau):
+        prec = 1.0 / tau**2
+        a = curv + prec[None, :, None] * np.eye(size)[None]
+        cov = _inverse(a, prec.min())
+        m = np.einsum("nij,nj->ni", cov, cu + g + prec * mu)
+        return m, cov
+
+    mu_old, tau_old = pop.mean[:size].copy(), pop.sd[:size].copy()
+    m, cov = posterior(mu_old, tau_old)
+    m = np.clip(m, lo, hi)
+    var = np.einsum("nii->ni", cov)
+    mu, tau = mu_old.copy(), tau_old.copy()
+    for _ in range(50):
+        prec = 1.0 / tau**2
+        mu_new = np.clip((prec * m.sum(axis=0) + mu0 / sd0**2) / (n * prec + 1.0 / sd0**2),
+                         lo, hi)
+        spread = np.sum((m - mu_new) ** 2 + var, axis=0)
+        x = np.log(tau)
+        for _ in range(30):              # Newton on the concave objective in log tau
+            e = np.exp(-2.0 * x)
+            d1 = -n + spread * e - (x - np.log(sd0))
+            d2 = -2.0 * spread * e - 1.0
+            x = np.clip(x - d1 / d2, math.log(1e-6), math.log(1e6))
+        tau_new = np.exp(x)
+        done = np.all(np.abs(mu_new - mu) <= 1e-12 * (1 + np.abs(mu))) and np.all(
+            np.abs(tau_new - tau) <= 1e-12 * tau)
+        mu, tau = mu_new, tau_new
+        if done:
+            break
+    log_tau = np.log(tau)
+    if step is not None:
+        mu = mu_old + step * (mu - mu_old)
+        log_tau = np.log(tau_old) + step * (log_tau - np.log(tau_old))
+    tau = np.exp(log_tau)
+    # the pictures are local: a predicted optimum more than three population spreads from
+    # where a user was fitted is taken that far only, and the next round refreshes the picture
+    reach = 3.0 * tau
+    means = np.clip(np.clip(posterior(mu, tau)[0], u - reach, u + reach), lo, hi)
+    mean, sd = pop.mean.copy(), pop.sd.copy()
+    mean[:size], sd[:size] = mu, tau
+    new = Population(mean, sd, pop.window_s, pop.sigma_t, pop.sigma_f, n, "cohort", {},
+                     pop.w_tr, pop.w_ti)
+    return new, list(means)
+
+
+def _laplace_marginal(pictures: list[_Picture], pop: Population, hyper: Population) -> float:
+    """The users' Laplace marginal log-likelihood of ``pop`` plus the hyperprior's log density,
+    up to a constant: what :func:`_em_step` climbs and :func:`_empirical_bayes` maximises."""
+    size = pictures[0].u.size
+    mu, tau = pop.mean[:size], pop.sd[:size]
+    prec = 1.0 / tau**2
+    total = 0.0
+    for p in pictures:
+        a = p.curv + np.diag(prec)
+        b = p.curv @ p.u + p.grad + prec * mu
+        m = _inverse(a, prec.min()) @ b
+        total += (p.loglik - p.grad @ p.u - 0.5 * p.u @ p.curv @ p.u - 0.5 * mu @ (prec * mu)
+                  + 0.5 * b @ m + 0.5 * np.sum(np.log(prec)) - 0.5 * np.linalg.slogdet(a)[1])
+    mu0, sd0 = hyper.mean[:size], hyper.sd[:size]
+    return total - 0.5 * np.sum(((mu - mu0) / sd0) ** 2 + (np.log(tau) - np.log(sd0)) ** 2)
 
 
 def _inverse(a: np.ndarray, floor) -> np.ndarray:

@@ -54,6 +54,10 @@ from .population import (
 
 log = logging.getLogger(__name__)
 
+#: Early stopping of the climb that polishes a fit at full resolution after ``refine_bins``:
+#: it stops once five evaluations have added less than 0.001 nats.
+POLISH_STALL = (5, 1e-3)
+
 
 @dataclass(frozen=True)
 class Climb:
@@ -89,19 +93,23 @@ class Objective:
     fit_noise : (bool, bool)
         Whether sigma_t and sigma_f are estimated with Θ. Points then have the 12 coordinates
         of Θ and the noise scales (a fixed scale is pinned by its bounds), else the ten of Θ.
-    engine : {"auto", "banded", "dense", "exact"}
+    engine : {"auto", "banded", "grouped", "dense", "exact"}
         The likelihood engine: :class:`~optimo.batched.BatchedLikelihood` (banded, fixed noise
         scales, eq 5.1 without reversion; fastest on long sequences),
-        :class:`~optimo.dense.DenseLikelihood` (full grid, batched over sequences, any noise
-        scales and reversion rate; fastest on many short sequences) or ``"exact"``, one
-        forward-backward pass of :class:`~optimo.HistogramBackend` per point
-        (:func:`optimo.em.loglik_gradient`; anything, one point at a time). ``"auto"`` takes
-        the dense engine when a noise scale is fitted or the evidence is many short sequences
-        (at least 8, of 20 steps or fewer on average), else the banded engine; with a reversion
-        rate (fitted, or fixed at a value other than 0), which the banded engine cannot hold,
-        it takes the dense engine for many short sequences and the exact one otherwise
-        (on one user's 100 windows of continuous performance, 0.014 s against the dense
-        engine's 0.05 s per point at 60 bins, 0.22 s against 1.8 s at 300).
+        :class:`~optimo.grouped.GroupedLikelihood` (compiled, every model of the package, its
+        points spread over ``threads``), :class:`~optimo.dense.DenseLikelihood` (full grid in
+        numpy and BLAS, batched over sequences) or ``"exact"``, one forward-backward pass of
+        :class:`~optimo.HistogramBackend` per point (:func:`optimo.em.loglik_gradient`; one
+        point at a time). ``"auto"`` takes the banded engine for the thesis's transition at
+        fixed noise scales on few or long sequences, and the grouped engine otherwise: when a
+        noise scale, reversion rate or intervention change is fitted (or a fixed rate or
+        change is not 0), or the evidence is many short sequences (at least 8, of 20 steps or
+        fewer on average). (The dense and exact engines stay as references; on one VR user's
+        five trials with reversion and the intervention change, a point took 0.27 ms on the
+        grouped engine against 2.8 ms on the dense one at 60 bins, 7.7 ms against 24 ms at
+        300; ``benchmarks/optimo_grouped_bench.py``.)
+    threads : int
+        Threads of the grouped engine (the results do not depend on it).
     w_tr : float
         The reversion rate (:class:`optimo.cpds.RevertingPropagation`): fixed, or the starting
         value if ``fit_reversion``.
@@ -125,7 +133,7 @@ class Objective:
                  prior, population: Population | None, prior_sd: dict[str, float],
                  fit_noise: tuple[bool, bool] = (False, False), engine: str = "auto",
                  w_tr: float = 0.0, fit_reversion: bool = False, w_ti: float = 0.0,
-                 fit_advice: bool = False):
+                 fit_advice: bool = False, threads: int = 1):
         self.seqs, self.prior = list(seqs), prior
         self._reports = int(sum(np.count_nonzero(~np.isnan(x.f)) for x in self.seqs))
         self.template = Params(sigma_t=sigma_t, sigma_f=sigma_f, w_tr=w_tr, w_ti=w_ti)
@@ -144,9 +152,10 @@ class Objective:
             self.free[PERSONAL.index("w_id")] = False
         #: whether the likelihood has the reverting transition (w_tr fitted or not 0)
         self.reverting = self.fit_reversion or self.template.w_tr != 0.0
-        if engine not in ("auto", "banded", "dense", "exact"):
-            raise ValueError(f"engine must be 'auto', 'banded', 'dense' or 'exact', got "
-                             f"{engine!r}")
+        if engine not in ("auto", "banded", "grouped", "dense", "exact"):
+            raise ValueError(f"engine must be 'auto', 'banded', 'grouped', 'dense' or 'exact', "
+                             f"got {engine!r}")
+        self.threads = threads
         if self.advised and engine == "banded":
             raise ValueError("the banded engine has no intervention in the transition (w_ti); "
                              "use 'dense' or 'exact'")
@@ -155,10 +164,8 @@ class Objective:
                              "evidence has gaps in i")
         if engine == "auto":
             short = len(self.seqs) >= 8 and np.mean([len(x) for x in self.seqs]) <= 20
-            if self.reverting or self.advised:
-                engine = "dense" if short else "exact"
-            else:
-                engine = "dense" if any(self.fit_noise) or short else "banded"
+            wide = self.reverting or self.advised or any(self.fit_noise)
+            engine = "grouped" if wide or short else "banded"
         if engine == "banded" and any(self.fit_noise):
             raise ValueError("the banded engine keeps the noise scales fixed; use 'dense'")
         if engine == "banded" and self.reverting:
@@ -172,6 +179,12 @@ class Objective:
             from .dense import DenseLikelihood
 
             self._lik = DenseLikelihood(self.seqs, self.bins, self.prior, advice=self.advised)
+        elif self.engine == "grouped":
+            from .grouped import GroupedLikelihood
+
+            terms = ("trust", "i")[:2 if self.advised else 1 if self.reverting else 0]
+            self._lik = GroupedLikelihood(self.seqs, np.zeros(len(self.seqs), dtype=np.int64),
+                                          self.bins, self.prior, terms, self.threads)
         elif self.engine == "exact":
             self._lik = None
         else:
@@ -212,8 +225,10 @@ class Objective:
                  self.template.w_ti]
         width = len(PERSONAL) + (4 if self.advised else 3 if self.reverting else 2)
         rows = np.hstack([thetas, np.tile(fixed[thetas.shape[1] - len(PERSONAL):],
-                                          (len(thetas), 1))])
-        return rows[:, :width]
+                                          (len(thetas), 1))])[:, :width]
+        if self.advised:     # the intervention likelihood on t_(k-1): w_id = -w_it, as params()
+            rows[:, PERSONAL.index("w_id")] = -rows[:, PERSONAL.index("w_it")]
+        return rows
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Natural bounds of the points; a fixed noise scale is pinned to its value."""
@@ -258,9 +273,12 @@ class Objective:
         ok = np.ones(len(us), dtype=bool)
         estimate = np.full(len(us), -math.inf)
         live = np.flatnonzero(lp + ll >= floor)
-        if live.size and self.engine == "dense":
-            rows = self._rows(thetas)
-            ll[live], g, ok[live] = self._lik(rows[live])
+        if live.size and self.engine in ("dense", "grouped"):
+            rows = self._rows(thetas)[live]
+            if self.engine == "dense":
+                ll[live], g, ok[live] = self._lik(rows)
+            else:
+                ll[live], g, ok[live] = self._lik(rows, np.zeros(len(rows), dtype=np.int64))
             grad[live] = g[:, :self.size]
             estimate[live] = self._lik.estimate
         elif live.size and self.engine == "exact":
@@ -321,7 +339,8 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         tol_theta: float = 1e-3, tol_loglik: float = 1e-6, max_ml_iter: int = 400,
         prior_sd: dict[str, float] | None = None, prior=None, bins: int = 300,
         coarse_bins: int | None = 60, refine: int = 2, engine: str = "auto",
-        w_tr: float | str | None = None, w_ti: float | str | None = None) -> OPTIMo:
+        w_tr: float | str | None = None, w_ti: float | str | None = None, threads: int = 1,
+        stall: tuple[int, float] | None = None, refine_bins: int | None = None) -> OPTIMo:
     """Personalise OPTIMo to one user's evidence (or to a pooled group) under a population.
 
     Parameters
@@ -389,8 +408,19 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         Every climb first runs to convergence on a ``coarse_bins`` histogram; the ``refine``
         best distinct results climb again at ``bins`` and the best of those wins.
         ``coarse_bins=None`` climbs at ``bins`` throughout.
-    engine : {"auto", "banded", "dense", "exact"}
+    refine_bins : int, optional
+        The ``refine`` best climb again at this resolution instead of ``bins``, and the best
+        of them then takes one climb at ``bins`` that stops when it stalls (``stall``, else
+        :data:`POLISH_STALL`): the optimum moves little between resolutions, and a climb at
+        300 bins costs about nine times one at 100.
+    engine : {"auto", "banded", "grouped", "dense", "exact"}
         The likelihood engine (see :class:`Objective`).
+    threads : int
+        Threads of the grouped engine; the result is the same for any number.
+    stall : (int, float), optional
+        Early stopping of the climbs at ``bins`` (the refinement, or every climb without a
+        coarse stage): a climb whose best value rose by less than ``stall[1]`` nats over its
+        last ``stall[0]`` evaluations stops there.
 
     Returns
     -------
@@ -405,6 +435,8 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
             restarts == 0 and not init):
         raise ValueError(f"restarts must be a non-negative integer (> 0 without init), "
                          f"got {restarts!r}")
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads must be a positive integer, got {threads!r}")
     if max_iter < 1 or max_ml_iter < 1:
         raise ValueError(f"max_iter and max_ml_iter must be >= 1, got {max_iter}, {max_ml_iter}")
     if method not in ("hard+ml", "hard", "ml"):
@@ -442,7 +474,7 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
     staged = method != "hard" and coarse_bins is not None and coarse_bins < bins
     objective = Objective(seqs, coarse_bins if staged else bins, sigma_t, sigma_f, prior,
                           None if method == "hard" else pop, prior_sd, fit_noise, engine,
-                          w_tr, fit_reversion, w_ti, fit_advice)
+                          w_tr, fit_reversion, w_ti, fit_advice, threads)
     lo, hi = objective.bounds()
     starts = [objective.point(p) for p in init]
     starts += [np.clip(u, lo, hi) for u in seeding.sample(rng, restarts, objective.size)]
@@ -455,7 +487,7 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
                 for u in starts]
     if method != "hard":
         # a coarse stage only has to find the hill that the fine stage will climb
-        tols = {"ftol": 1e-8, "gtol": 1e-3} if staged else {}
+        tols = {"ftol": 1e-8, "gtol": 1e-3} if staged else {"stall": stall}
         runs = climb(objective, runs, max_ml_iter, abandon=staged, **tols)
     for n, run in enumerate(runs):
         log.info("restart %d/%d: log posterior %.4f after %d iterations%s%s (%d bins)", n + 1,
@@ -473,13 +505,22 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
                 chosen.append(first[n])
             if len(chosen) == refine:
                 break
-        objective = objective.with_bins(bins)
+        middle = refine_bins if refine_bins is not None and refine_bins < bins else bins
+        objective = objective.with_bins(middle)
         # the candidates start on their hills, so one still 5 nats behind after 40
         # evaluations is on a lower one
         runs = climb(objective, [Climb(r.u, -math.inf, -math.inf, r.iterations, False)
-                                 for r in chosen], max_ml_iter, abandon=True, late=(40, 5.0))
+                                 for r in chosen], max_ml_iter, abandon=True, late=(40, 5.0),
+                     stall=stall if middle == bins else None)
         for run in runs:
-            log.info("refined at %d bins: log posterior %.4f", bins, run.value)
+            log.info("refined at %d bins: log posterior %.4f", middle, run.value)
+        if middle < bins:
+            # the optimum moves little between resolutions: one climb polishes the best
+            top = max(runs, key=lambda r: r.value)
+            objective = objective.with_bins(bins)
+            runs = climb(objective, [Climb(top.u, -math.inf, -math.inf, top.iterations, False)],
+                         max_ml_iter, stall=stall or POLISH_STALL)
+            log.info("polished at %d bins: log posterior %.4f", bins, runs[0].value)
     best = max(runs, key=lambda r: r.value)
     params = objective.params(best.u)
     summary = {
@@ -494,6 +535,7 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         "restart_objectives": [float(r.value) for r in first],
         "restart_params": [objective.params(r.u).as_dict() for r in first],
         "refined_objectives": [float(r.value) for r in runs] if staged else [],
+        "refine_bins": refine_bins,
         "iterations": best.iterations,
         "converged": best.converged,
         "on_bounds": on_bounds(best.u, objective.free),
@@ -682,7 +724,7 @@ def _ascend_steps(run: Climb, max_iter: int, bounds, patience: int = 40,
     already made.
 
     With ``stall = (n, tol)`` a climb whose best value rose by less than ``tol`` nats over its
-    last ``n`` evaluations stops there (``abandoned="stalled"``, counted as converged): the
+    last ``n`` iterations stops there (``abandoned="stalled"``, counted as converged): the
     polishing steps of a quasi-Newton method that cannot change a forecast.
 
     The search is scipy's L-BFGS-B (:func:`optimo.lbfgsb.steps`, the loop of
@@ -696,7 +738,10 @@ def _ascend_steps(run: Climb, max_iter: int, bounds, patience: int = 40,
     start = len(history)
     trail: list[float] = []
     z0 = np.clip(run.u, lo, hi)
-    search = steps(z0, lo, hi, maxiter=max_iter, ftol=ftol, gtol=gtol, maxcor=maxcor)
+    counter = [0]
+    search = steps(z0, lo, hi, maxiter=max_iter, ftol=ftol, gtol=gtol, maxcor=maxcor,
+                   counter=counter)
+    by_iteration: list[float] = []        # the best value when each iteration began
     why = ""
     try:
         z = next(search)
@@ -718,10 +763,13 @@ def _ascend_steps(run: Climb, max_iter: int, bounds, patience: int = 40,
                     abs(best[0] - other) < 0.05 for other in known):
                 why = "duplicate"
                 break
-            if stall is not None and len(trail) > stall[0] and (
-                    trail[-1] - trail[-1 - stall[0]] < stall[1]):
-                why = "stalled"
-                break
+            if stall is not None:
+                while len(by_iteration) <= counter[0]:
+                    by_iteration.append(best[0])
+                if len(by_iteration) > stall[0] and (
+                        by_iteration[-1] - by_iteration[-1 - stall[0]] < stall[1]):
+                    why = "stalled"
+                    break
             z = search.send((-value, -g))
     except StopIteration as done:
         _, _, nit, success, _ = done.value

@@ -34,6 +34,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .beliefs import Belief
 from .evidence import Evidence
@@ -41,9 +42,16 @@ from .params import BOUNDS, PERSONAL
 
 #: Kinds of transition terms, by name (see the module docstring).
 TERM_KINDS = {"trust": 0, "i": 1, "e": 2}
-#: Bytes of transition tables one row may keep for its group's configurations; beyond that
-#: they are rebuilt at every step.
+#: Bytes of tables one row may keep for its group's configurations and keys; beyond that they
+#: are rebuilt where a step needs them.
 TABLE_BUDGET = 64_000_000
+
+
+def _per_group(step_group: np.ndarray, values: np.ndarray, G: int):
+    """CSR of the distinct ``values`` of each group's steps: (start (G + 1,), values)."""
+    pairs = np.unique(np.stack([step_group, values], axis=1), axis=0)
+    start = np.concatenate([[0], np.cumsum(np.bincount(pairs[:, 0], minlength=G))])
+    return start.astype(np.int64), np.ascontiguousarray(pairs[:, 1]).astype(np.int64)
 
 
 class GroupedLikelihood:
@@ -62,10 +70,13 @@ class GroupedLikelihood:
         first step (else p_1 is).
     terms : sequence of {"trust", "i", "e"}
         The transition terms the rows carry, one column each after ``sigma_f``.
+    threads : int
+        Threads a call spreads its rows over (the results do not depend on it).
     """
 
     def __init__(self, seqs: Sequence[Evidence], groups: Sequence[int], bins: int,
-                 prior: Belief | None = None, terms: Sequence[str] = ()) -> None:
+                 prior: Belief | None = None, terms: Sequence[str] = (),
+                 threads: int = 1) -> None:
         seqs = list(seqs)
         if not seqs:
             raise ValueError("seqs must hold at least one Evidence")
@@ -86,6 +97,9 @@ class GroupedLikelihood:
             raise ValueError(f"unknown terms {unknown}; choose from {list(TERM_KINDS)}")
         if prior is not None and not isinstance(prior, Belief):
             raise ValueError(f"prior must be a Belief or None, got {type(prior).__name__}")
+        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+            raise ValueError(f"threads must be a positive integer, got {threads!r}")
+        self.threads = threads
         self.terms = tuple(terms)
         self.kinds = np.array([TERM_KINDS[t] for t in self.terms], dtype=np.int64)
         self.bins = B = int(bins)
@@ -129,18 +143,13 @@ class GroupedLikelihood:
         self.gseq_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         step_seq = np.repeat(np.arange(len(seqs)), lengths)
         step_group = self.groups[step_seq]
-        pairs = np.unique(np.stack([step_group, cfg], axis=1), axis=0)
-        self.gcfg = np.ascontiguousarray(pairs[:, 1]).astype(np.int64)
-        self.gcfg_start = np.concatenate([[0], np.cumsum(np.bincount(pairs[:, 0],
-                                                                     minlength=G))]).astype(np.int64)
+        self.gcfg_start, self.gcfg = _per_group(step_group, cfg, G)
+        self.gkey_start, self.gkey = _per_group(step_group, self.step_key, G)
         seen = code >= 0
         self.g_uses_e = np.zeros((G, 2), dtype=np.bool_)
         self.g_uses_e[step_group[seen], (code[seen] % 2)] = True
         self.g_uses_crit = np.zeros(G, dtype=np.bool_)
         self.g_uses_crit[step_group[crit >= 0]] = True
-        self.g_steps = np.zeros(G, dtype=np.int64)
-        np.maximum.at(self.g_steps, self.groups, lengths)
-        self.cache_slots = max(1, TABLE_BUDGET // (3 * B * B * 8))
         self.width = len(PERSONAL) + 2 + len(self.terms)
         self.estimate = np.zeros(0)
 
@@ -176,17 +185,24 @@ class GroupedLikelihood:
     def __call__(self, rows: np.ndarray, row_group) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Log-likelihoods (R,), gradients (R, width) and ``ok`` flags (R,) of ``rows``, row r
         over the sequences of group ``row_group[r]``; ``estimate`` (R,) afterwards."""
+        import numba
+
         from .grouped_loops import MAX_SHARE, evaluate
 
         rows, row_group = self.check(rows, row_group)
         R = rows.shape[0]
         loglik, grad = np.zeros(R), np.zeros((R, self.width))
         share, bad, estimate = np.zeros(R), np.zeros(R, dtype=np.bool_), np.zeros(R)
-        evaluate(rows, row_group, self.kinds, self.bins, self.alpha0, self.cfg_p, self.cfg_prev,
-                 self.cfg_i, self.cfg_e, self.key_cfg, self.key_code, self.key_crit,
-                 self.step_key, self.step_f, self.seq_start, self.gseq_start, self.gseq,
-                 self.gcfg_start, self.gcfg, self.g_uses_e, self.g_uses_crit, self.g_steps,
-                 self.cache_slots, loglik, grad, share, bad, estimate)
+        numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
+        # the kernel's matrix products run in BLAS: on one thread, so that the sums are taken
+        # in one order whatever the machine (the rows are spread over numba's threads)
+        with threadpool_limits(limits=1):
+            evaluate(rows, row_group, self.kinds, self.bins, self.alpha0, self.cfg_p,
+                     self.cfg_prev, self.cfg_i, self.cfg_e, self.key_cfg, self.key_code,
+                     self.key_crit, self.step_key, self.step_f, self.seq_start, self.gseq_start,
+                     self.gseq, self.gcfg_start, self.gcfg, self.gkey_start, self.gkey,
+                     self.g_uses_e, self.g_uses_crit, TABLE_BUDGET, loglik, grad, share, bad,
+                     estimate)
         ok = (~bad & (share <= MAX_SHARE) & np.isfinite(loglik)
               & np.isfinite(grad).all(axis=1))
         self.estimate = np.where(np.isfinite(estimate), estimate, -math.inf)

@@ -41,8 +41,9 @@ import math
 import numba
 import numpy as np
 
-#: Every kernel is compiled on first use and cached on disk.
-_jit = numba.njit(cache=True)
+#: Every kernel is compiled on first use and cached on disk; a division by zero gives inf or nan
+#: (caught by the checks that refuse a row), not an exception.
+_jit = numba.njit(cache=True, error_model="numpy")
 
 #: Entries, beliefs and messages below this are set to 0 (they cannot matter; see the bound).
 TINY = 1e-300
@@ -389,26 +390,26 @@ def _log_step(alpha, out, shift, rate, sigma, B, code, crit, w_ib, w_it, w_id, w
 
 @_jit
 def evaluate_row(theta, kinds, B, alpha0, cfg_p, cfg_prev, cfg_i, cfg_e, key_cfg, key_code,
-                 key_crit, step_key, step_f, seq_start, seqs, cfgs, cache_slots, uses_e,
-                 uses_crit, max_steps, grad):
+                 key_crit, step_key, step_f, seq_start, seqs, cfgs, keys, budget, uses_e,
+                 uses_crit, grad):
     """Log-likelihood of one row over the sequences ``seqs`` (indices) and its gradient into
     ``grad`` (P,); returns (loglik, share, bad, estimate). The transition is first cut to the
     bands that hold all but 1e-30 of each source's mass; where the certificate finds that cut
     could matter, the row is computed again on the full bands."""
     out = _row_pass(theta, kinds, B, alpha0, cfg_p, cfg_prev, cfg_i, cfg_e, key_cfg, key_code,
-                    key_crit, step_key, step_f, seq_start, seqs, cfgs, cache_slots, uses_e,
-                    uses_crit, max_steps, grad, CUT)
+                    key_crit, step_key, step_f, seq_start, seqs, cfgs, keys, budget, uses_e,
+                    uses_crit, grad, CUT)
     if not out[2] and out[1] > MAX_SHARE:
         out = _row_pass(theta, kinds, B, alpha0, cfg_p, cfg_prev, cfg_i, cfg_e, key_cfg,
-                        key_code, key_crit, step_key, step_f, seq_start, seqs, cfgs,
-                        cache_slots, uses_e, uses_crit, max_steps, grad, 0.0)
+                        key_code, key_crit, step_key, step_f, seq_start, seqs, cfgs, keys,
+                        budget, uses_e, uses_crit, grad, 0.0)
     return out
 
 
 @_jit
 def _row_pass(theta, kinds, B, alpha0, cfg_p, cfg_prev, cfg_i, cfg_e, key_cfg, key_code,
-              key_crit, step_key, step_f, seq_start, seqs, cfgs, cache_slots, uses_e, uses_crit,
-              max_steps, grad, cut):
+              key_crit, step_key, step_f, seq_start, seqs, cfgs, keys, budget, uses_e, uses_crit,
+              grad, cut):
     P = theta.size
     n_terms = kinds.size
     sigma_t, sigma_f = theta[10], theta[11]
@@ -474,266 +475,252 @@ def _row_pass(theta, kinds, B, alpha0, cfg_p, cfg_prev, cfg_i, cfg_e, key_cfg, k
     if uses_crit:
         critique_tables(theta[7], theta[8], theta[9], B, Oc, Gc, logOc)
 
-    # transitions: every configuration cached when they fit, else rebuilt per step
-    n_cfg = cfgs.size
-    cached = n_cfg <= cache_slots
-    slots = n_cfg if cached else 1
-    M = np.empty((slots, B, B))
-    Dm = np.empty((slots, B, B))
-    Ds = np.empty((slots, B, B))
-    dZm = np.empty((slots, B))
-    dZs = np.empty((slots, B))
-    first = np.empty((slots, B), dtype=np.int64)
-    last = np.empty((slots, B), dtype=np.int64)
-    lost = np.empty((slots, B))
+    # transitions per configuration (M, its derivative numerators Dm and Ds, the normaliser's
+    # derivatives dZm and dZs, each source's band) and tables per key (T = M x intervention x
+    # critique), all kept when they fit in ``budget`` bytes, else rebuilt where a step needs one
+    n_cfg, n_key = cfgs.size, keys.size
+    cached = (3 * n_cfg + 2 * n_key) * B * B * 8 <= budget
+    cs = n_cfg if cached else 1
+    ks = n_key if cached else 1
+    M = np.empty((cs, B, B))
+    Dm = np.empty((cs, B, B))
+    Ds = np.empty((cs, B, B))
+    dZm = np.zeros((cs, B))
+    dZs = np.zeros((cs, B))
+    first = np.zeros((cs, B), dtype=np.int64)
+    last = np.zeros((cs, B), dtype=np.int64)
+    lost = np.zeros((cs, B))
+    T = np.empty((ks, B, B))
+    W = np.zeros((ks if cached else 0, B, B))
     zbuf = np.empty(2 * B + 1)
     tbuf = np.empty(2 * B + 1)
     pbuf = np.empty(2 * B + 1)
-    slot_of = np.full(cfg_p.size, -1, dtype=np.int64)
-    built = -1
+    fac = np.ones(B)
+    res = np.zeros(B)
+    cslot_of = np.full(cfg_p.size, -1, dtype=np.int64)
+    kslot_of = np.full(key_cfg.size, -1, dtype=np.int64)
     for n in range(n_cfg):
-        slot_of[cfgs[n]] = n if cached else 0
+        cslot_of[cfgs[n]] = n if cached else 0
+    for n in range(n_key):
+        kslot_of[keys[n]] = n if cached else 0
     shifts = np.empty(cfg_p.size)
     for n in range(n_cfg):
         g = cfgs[n]
-        s = w_tb + w_tp * cfg_p[g] + w_td * (cfg_p[g] - cfg_prev[g])
+        sh = w_tb + w_tp * cfg_p[g] + w_td * (cfg_p[g] - cfg_prev[g])
         for m in range(n_terms):
             if kinds[m] == INPUT_I:
-                s += theta[12 + m] * cfg_i[g]
+                sh += theta[12 + m] * cfg_i[g]
             elif kinds[m] == INPUT_E:
-                s += theta[12 + m] * cfg_e[g]
-        shifts[g] = s
-        if cached:
-            build_transition(s, rate, sigma_t, B, cut, M[n], Dm[n], Ds[n], dZm[n], dZs[n],
-                             first[n], last[n], lost[n], zbuf, tbuf, pbuf)
+                sh += theta[12 + m] * cfg_e[g]
+        shifts[g] = sh
+    state = np.full(2, -1, dtype=np.int64)      # the configuration and key last built
+    if cached:
+        for n in range(n_cfg):
+            g = cfgs[n]
+            build_transition(shifts[g], rate, sigma_t, B, cut, M[n], Dm[n], Ds[n], dZm[n],
+                             dZs[n], first[n], last[n], lost[n], zbuf, tbuf, pbuf)
+        for n in range(n_key):
+            q = keys[n]
+            c = cslot_of[key_cfg[q]]
+            _fill_table(T[n], M[c], first[c], last[c], key_code[q], key_crit[q], imode, P1,
+                        P0, Ea, Fj, Oc, B, fac, res)
 
     # per configuration: d loglik / d mean (summed over sources, and weighted by c_j), sigma_t
     g_mu = np.zeros(cfg_p.size)
     g_muc = np.zeros(cfg_p.size)
     g_sig = np.zeros(cfg_p.size)
-    g_i0 = np.zeros(2)          # per external cause: the summed residuals of eq 5.2
-    g_ib = 0.0                  # ... times c_b
-    g_ij = 0.0                  # ... times c_j
+    acc = np.zeros(3)            # eq 5.2's summed residuals (times 1, c_b, c_j)
+    g_i1 = np.zeros(1)           # ... at steps with an external cause
     g_c = np.zeros((3, 2 * B - 1))
     g_sf = 0.0
 
-    alphas = np.empty((max_steps + 1, B))
-    lofs = np.zeros((max_steps, B))
-    pred = np.empty(B)
+    n = seqs.size
+    lengths = np.empty(n, dtype=np.int64)
+    K = 0
+    for p in range(n):
+        lengths[p] = seq_start[seqs[p] + 1] - seq_start[seqs[p]]
+        K = max(K, lengths[p])
+    alph = np.empty((K + 1, n, B))
+    for p in range(n):
+        for b in range(B):
+            alph[0, p, b] = alpha0[b]
+    err = np.zeros((K, n))
+    lof = np.empty(B)
     post = np.empty(B)
-    beta = np.empty(B)
-    nbeta = np.empty(B)
-    v = np.empty(B)
-    fac = np.ones(B)
-    res = np.zeros(B)
-    err = np.empty(max_steps)
-    cd = np.zeros(2 * B - 1)
     loglik = 0.0
     estimate = 0.0
     share = 0.0
     bad = False
     log_sf = math.log(sigma_f)
-    for sq in seqs:
-        a0, a1 = seq_start[sq], seq_start[sq + 1]
-        K = a1 - a0
-        for b in range(B):
-            alphas[0, b] = alpha0[b]
-        # forward (eq 5.6)
-        for k in range(K):
-            key = step_key[a0 + k]
-            g = key_cfg[key]
-            sl = slot_of[g]
-            if not cached and built != g:
-                build_transition(shifts[g], rate, sigma_t, B, cut, M[0], Dm[0], Ds[0], dZm[0],
-                                 dZs[0], first[0], last[0], lost[0], zbuf, tbuf, pbuf)
-                built = g
-            code, crit = key_code[key], key_crit[key]
-            plain = code < 0 and crit < 0
-            for b in range(B):
-                pred[b] = 0.0
-            cutmass = 0.0
-            for j in range(B):
-                a = alphas[k, j]
-                if a == 0.0:
+    # forward (eq 5.6): the sequences advance together, a matrix product per table
+    for k in range(K):
+        pos, qs = _active(k, seqs, lengths, seq_start, step_key)
+        r0 = 0
+        while r0 < pos.size:
+            r1 = r0
+            while r1 < pos.size and qs[r1] == qs[r0]:
+                r1 += 1
+            q = qs[r0]
+            g = key_cfg[q]
+            c, t = _prepare(q, cached, state, cslot_of, kslot_of, key_cfg, key_code, key_crit,
+                            shifts, rate, sigma_t, B, cut, M, Dm, Ds, dZm, dZs, first, last,
+                            lost, zbuf, tbuf, pbuf, T, imode, P1, P0, Ea, Fj, Oc, fac, res)
+            m = r1 - r0
+            A = np.empty((m, B))
+            for i in range(m):
+                A[i] = alph[k, pos[r0 + i]]
+            P = _times(A, T[t])
+            code, crit = key_code[q], key_crit[q]
+            for i in range(m):
+                p = pos[r0 + i]
+                f = step_f[seq_start[seqs[p]] + k]
+                pred = P[i]
+                cutmass = 0.0
+                for j in range(B):
+                    cutmass += A[i, j] * lost[c, j]
+                top = 0.0
+                for b in range(B):
+                    if pred[b] > top:
+                        top = pred[b]
+                total = 0.0
+                mx = 0.0
+                if top > 0.0:
+                    if not math.isnan(f):
+                        mx = -math.inf
+                        for b in range(B):
+                            z = (f - centres[b]) / sigma_f
+                            lof[b] = -0.5 * z * z - log_sf - _LOG_SQRT_2PI - log_zf[b]
+                            if lof[b] > mx:
+                                mx = lof[b]
+                        for b in range(B):
+                            post[b] = pred[b] / top * math.exp(lof[b] - mx)
+                    else:
+                        for b in range(B):
+                            post[b] = pred[b] / top
+                    for b in range(B):
+                        total += post[b]
+                if not total > 1e-280:
+                    # every prediction, or every weighed one, underflowed: this step in log
+                    # space, the row's gradient left to the exact backend (the estimate is
+                    # its exact log-likelihood)
+                    bad = True
+                    step_ll = _log_step(A[i], alph[k + 1, p], shifts[g], rate, sigma_t, B,
+                                        code, crit, w_ib, w_it, w_id, w_ie, logOc, f,
+                                        sigma_f, log_zf, post)
+                    loglik += step_ll
+                    estimate += step_ll
                     continue
-                lo, hi = first[sl, j], last[sl, j]
-                cutmass += a * lost[sl, j]
-                if plain:
-                    for b in range(lo, hi + 1):
-                        pred[b] += a * M[sl, j, b]
-                else:
-                    _row_factors(j, lo, hi, code, crit, imode, P1, P0, Ea, Fj, Oc, B, fac, res)
-                    for b in range(lo, hi + 1):
-                        pred[b] += a * (M[sl, j, b] * fac[b])
-            top = 0.0
-            for b in range(B):
-                if pred[b] > top:
-                    top = pred[b]
-            f = step_f[a0 + k]
-            if not top > 0.0:
-                # every prediction underflowed: this step in log space, the row's gradient
-                # left to the exact backend (the estimate is its exact log-likelihood)
-                bad = True
-                step_ll = _log_step(alphas[k], alphas[k + 1], shifts[g], rate, sigma_t, B,
-                                    code, crit, w_ib, w_it, w_id, w_ie, logOc, f, sigma_f,
-                                    log_zf, pred)
-                estimate += step_ll
+                step_ll = math.log(top) + mx + math.log(total)
                 loglik += step_ll
-                err[k] = 0.0
-                continue
-            mx = 0.0
-            if not math.isnan(f):
-                mx = -math.inf
-                for b in range(B):
-                    z = (f - centres[b]) / sigma_f
-                    lofs[k, b] = -0.5 * z * z - log_sf - _LOG_SQRT_2PI - log_zf[b]
-                    if lofs[k, b] > mx:
-                        mx = lofs[k, b]
-                for b in range(B):
-                    post[b] = pred[b] / top * math.exp(lofs[k, b] - mx)
-            else:
-                for b in range(B):
-                    post[b] = pred[b] / top
-            total = 0.0
-            for b in range(B):
-                total += post[b]
-            if not total > 1e-280:
-                bad = True
-                step_ll = _log_step(alphas[k], alphas[k + 1], shifts[g], rate, sigma_t, B,
-                                    code, crit, w_ib, w_it, w_id, w_ie, logOc, f, sigma_f,
-                                    log_zf, pred)
                 estimate += step_ll
-                loglik += step_ll
-                err[k] = 0.0
-                continue
-            step_ll = math.log(top) + mx + math.log(total)
-            loglik += step_ll
-            estimate += step_ll
-            flushed = 0.0
-            for b in range(B):
-                x = post[b] / total
-                if x < TINY:
-                    flushed += x
-                    x = 0.0
-                alphas[k + 1, b] = x
-            # absolute error of the normalised belief: underflow and flushing (TINY per bin)
-            # and the mass the bands left out (at most cutmass, scaled as the belief)
-            err[k] = (B * TINY + cutmass) / (top * total) + flushed + B * TINY
-        if bad:
-            continue
-        # backward (eq 5.7) with the gradient by Fisher's identity
-        for b in range(B):
-            beta[b] = 1.0
-        for k in range(K - 1, -1, -1):
-            key = step_key[a0 + k]
-            g = key_cfg[key]
-            sl = slot_of[g]
-            if not cached and built != g:
-                build_transition(shifts[g], rate, sigma_t, B, cut, M[0], Dm[0], Ds[0], dZm[0],
-                                 dZs[0], first[0], last[0], lost[0], zbuf, tbuf, pbuf)
-                built = g
-            code, crit = key_code[key], key_crit[key]
-            plain = code < 0 and crit < 0
-            f = step_f[a0 + k]
-            # smoothed belief of t_k (row k + 1 of alphas): certificate, sigma_f's gradient
-            ab = 0.0
-            for b in range(B):
-                ab += alphas[k + 1, b] * beta[b]
-            if not ab > 0.0:
-                bad = True
-                break
-            share += err[k] / ab
-            if not math.isnan(f):
-                mx = -math.inf
+                flushed = 0.0
                 for b in range(B):
-                    if lofs[k, b] > mx:
-                        mx = lofs[k, b]
-                gs = 0.0
-                for b in range(B):
-                    z = (f - centres[b]) / sigma_f
-                    gs += alphas[k + 1, b] * beta[b] * ((z * z - 1.0) / sigma_f - dlog_zf[b])
-                g_sf += gs / ab
-                for b in range(B):
-                    v[b] = beta[b] * math.exp(lofs[k, b] - mx)
-            else:
-                for b in range(B):
-                    v[b] = beta[b]
-            norm = 0.0
-            gm = 0.0
-            gmc = 0.0
-            gsg = 0.0
-            gi0 = 0.0
-            gib = 0.0
-            gij = 0.0
-            if crit >= 0:
-                for n in range(2 * B - 1):
-                    cd[n] = 0.0
-            e = code % 2
-            for j in range(B):
-                s = 0.0
-                dm = 0.0
-                ds = 0.0
-                ri = 0.0
-                rib = 0.0
-                a = alphas[k, j]
-                lo, hi = first[sl, j], last[sl, j]
-                if plain:
-                    for b in range(lo, hi + 1):
-                        s += M[sl, j, b] * v[b]
-                        dm += Dm[sl, j, b] * v[b]
-                        ds += Ds[sl, j, b] * v[b]
-                else:
-                    _row_factors(j, lo, hi, code, crit, imode, P1, P0, Ea, Fj, Oc, B, fac, res)
-                    for b in range(lo, hi + 1):
-                        ov = fac[b] * v[b]
-                        tv = M[sl, j, b] * ov
-                        s += tv
-                        dm += Dm[sl, j, b] * ov
-                        ds += Ds[sl, j, b] * ov
-                        if code >= 0:
-                            ri += tv * res[b]
-                            rib += tv * res[b] * centres[b]
-                        if crit >= 0:
-                            cd[b - j + B - 1] += a * tv
-                nbeta[j] = s
-                if a > 0.0:
-                    norm += a * s
-                    x = a * (dm - s * dZm[sl, j])
-                    gm += x
-                    gmc += x * centres[j]
-                    gsg += a * (ds - s * dZs[sl, j])
-                    gi0 += a * ri
-                    gib += a * rib
-                    gij += a * ri * centres[j]
-            if not norm > 0.0:
-                bad = True
-                break
-            inv = 1.0 / norm
-            g_mu[g] += gm * inv
-            g_muc[g] += gmc * inv
-            g_sig[g] += gsg * inv
-            if code >= 0:
-                g_i0[e] += gi0 * inv
-                g_ib += gib * inv
-                g_ij += gij * inv
-            if crit >= 0:
-                for n in range(2 * B - 1):
-                    g_c[crit, n] += cd[n] * inv
-            top = 0.0
-            for j in range(B):
-                if nbeta[j] > top:
-                    top = nbeta[j]
-            if not top > 0.0:
-                bad = True
-                break
-            for j in range(B):
-                x = nbeta[j] / top
-                beta[j] = x if x >= TINY else 0.0
-            share += 2.0 * B * TINY / top
-        if bad:
-            continue
+                    x = post[b] / total
+                    if x < TINY:
+                        flushed += x
+                        x = 0.0
+                    alph[k + 1, p, b] = x
+                # absolute error of the normalised belief: underflow and flushing (TINY per
+                # bin) and the mass the bands left out (at most cutmass, scaled as the belief)
+                err[k, p] = (B * TINY + cutmass) / top / total + flushed + B * TINY
+            r0 = r1
     if bad:
         return estimate, share, True, estimate
+    # backward (eq 5.7) with the gradient by Fisher's identity: each table's pair posteriors
+    # W[j, b] / T[j, b] summed over the steps that use it, contracted at the end
+    beta = np.ones((n, B))
+    for k in range(K - 1, -1, -1):
+        pos, qs = _active(k, seqs, lengths, seq_start, step_key)
+        r0 = 0
+        while r0 < pos.size:
+            r1 = r0
+            while r1 < pos.size and qs[r1] == qs[r0]:
+                r1 += 1
+            q = qs[r0]
+            g = key_cfg[q]
+            c, t = _prepare(q, cached, state, cslot_of, kslot_of, key_cfg, key_code, key_crit,
+                            shifts, rate, sigma_t, B, cut, M, Dm, Ds, dZm, dZs, first, last,
+                            lost, zbuf, tbuf, pbuf, T, imode, P1, P0, Ea, Fj, Oc, fac, res)
+            m = r1 - r0
+            A = np.empty((m, B))
+            V = np.empty((m, B))
+            for i in range(m):
+                p = pos[r0 + i]
+                A[i] = alph[k, p]
+                f = step_f[seq_start[seqs[p]] + k]
+                # the smoothed belief of t_k: certificate and sigma_f's gradient
+                ab = 0.0
+                for b in range(B):
+                    ab += alph[k + 1, p, b] * beta[p, b]
+                if not ab > 0.0:
+                    bad = True
+                    break
+                share += err[k, p] / ab
+                if not math.isnan(f):
+                    mx = -math.inf
+                    gs = 0.0
+                    for b in range(B):
+                        z = (f - centres[b]) / sigma_f
+                        lof[b] = -0.5 * z * z - log_sf - _LOG_SQRT_2PI - log_zf[b]
+                        if lof[b] > mx:
+                            mx = lof[b]
+                        gs += alph[k + 1, p, b] * beta[p, b] * ((z * z - 1.0) / sigma_f
+                                                                 - dlog_zf[b])
+                    g_sf += gs / ab
+                    for b in range(B):
+                        V[i, b] = beta[p, b] * math.exp(lof[b] - mx)
+                else:
+                    for b in range(B):
+                        V[i, b] = beta[p, b]
+            if bad:
+                break
+            NB = _times_transposed(V, T[t])
+            for i in range(m):
+                norm = 0.0
+                for j in range(B):
+                    norm += A[i, j] * NB[i, j]
+                if not norm > 0.0:
+                    bad = True
+                    break
+                inv = 1.0 / norm
+                for b in range(B):
+                    V[i, b] *= inv
+            if bad:
+                break
+            if cached:
+                _add_outer(A, V, W[t])
+            else:
+                Wk = np.zeros((B, B))
+                _add_outer(A, V, Wk)
+                _contract(Wk, q, c, key_cfg, key_code, key_crit, M, Dm, Ds, dZm, dZs, first,
+                          last, imode, P1, P0, Ea, Fj, Oc, B, fac, res, centres, g_mu, g_muc,
+                          g_sig, acc, g_i1, g_c)
+            for i in range(m):
+                p = pos[r0 + i]
+                top = 0.0
+                for j in range(B):
+                    if NB[i, j] > top:
+                        top = NB[i, j]
+                if not top > 0.0:
+                    bad = True
+                    break
+                for j in range(B):
+                    x = NB[i, j] / top
+                    beta[p, j] = x if x >= TINY else 0.0
+                share += 2.0 * B * TINY / top
+            if bad:
+                break
+            r0 = r1
+        if bad:
+            break
+    if bad:
+        return estimate, share, True, estimate
+    if cached:
+        for nk in range(n_key):
+            q = keys[nk]
+            _contract(W[nk], q, cslot_of[key_cfg[q]], key_cfg, key_code, key_crit, M, Dm, Ds,
+                      dZm, dZs, first, last, imode, P1, P0, Ea, Fj, Oc, B, fac, res, centres,
+                      g_mu, g_muc, g_sig, acc, g_i1, g_c)
     # the gradient: each configuration's mean derivative times the inputs of its mean
     for g in cfgs:
         grad[0] += g_mu[g]
@@ -748,24 +735,189 @@ def _row_pass(theta, kinds, B, alpha0, cfg_p, cfg_prev, cfg_i, cfg_e, key_cfg, k
             else:
                 grad[12 + m] += g_mu[g] * cfg_e[g]
     # eq 5.2's logit is linear in (1, t_k, t_k - t_{k-1}, e_k)
-    grad[3] = g_i0[0] + g_i0[1]
-    grad[4] = g_ib
-    grad[5] = g_ib - g_ij
-    grad[6] = g_i0[1]
-    for c in range(3):
+    grad[3] = acc[0]
+    grad[4] = acc[1]
+    grad[5] = acc[1] - acc[2]
+    grad[6] = g_i1[0]
+    for cc in range(3):
         for q in range(3):
-            acc = 0.0
-            for n in range(2 * B - 1):
-                acc += g_c[c, n] * Gc[c, q, n]
-            grad[7 + q] += acc
+            tot = 0.0
+            for nn in range(2 * B - 1):
+                tot += g_c[cc, nn] * Gc[cc, q, nn]
+            grad[7 + q] += tot
     grad[11] = g_sf
     return loglik, share, False, estimate
 
 
-@numba.njit(cache=True, parallel=True)
+#: Below this many sequences a step's products are plain loops (BLAS costs more per call).
+_BLAS_ROWS = 8
+
+
+@_jit
+def _times(A, T):
+    """A @ T for A (m, B) and T (B, B)."""
+    if A.shape[0] >= _BLAS_ROWS:
+        return np.dot(A, T)
+    m, B = A.shape
+    out = np.zeros((m, B))
+    for i in range(m):
+        for j in range(B):
+            a = A[i, j]
+            if a != 0.0:
+                for b in range(B):
+                    out[i, b] += a * T[j, b]
+    return out
+
+
+@_jit
+def _times_transposed(V, T):
+    """V @ T.T for V (m, B) and T (B, B)."""
+    if V.shape[0] >= _BLAS_ROWS:
+        return np.dot(V, T.T)
+    m, B = V.shape
+    out = np.empty((m, B))
+    for i in range(m):
+        for j in range(B):
+            acc = 0.0
+            for b in range(B):
+                acc += T[j, b] * V[i, b]
+            out[i, j] = acc
+    return out
+
+
+@_jit
+def _add_outer(A, V, W):
+    """W += A.T @ V for A, V (m, B)."""
+    if A.shape[0] >= _BLAS_ROWS:
+        W += np.dot(A.T, V)
+        return
+    m, B = A.shape
+    for i in range(m):
+        for j in range(B):
+            a = A[i, j]
+            if a != 0.0:
+                for b in range(B):
+                    W[j, b] += a * V[i, b]
+
+
+@_jit
+def _active(k, seqs, lengths, seq_start, step_key):
+    """The positions of the group's sequences with a step k, sorted by that step's key, and
+    the keys."""
+    cnt = 0
+    for p in range(seqs.size):
+        if lengths[p] > k:
+            cnt += 1
+    pos = np.empty(cnt, dtype=np.int64)
+    qs = np.empty(cnt, dtype=np.int64)
+    i = 0
+    for p in range(seqs.size):
+        if lengths[p] > k:
+            pos[i] = p
+            qs[i] = step_key[seq_start[seqs[p]] + k]
+            i += 1
+    order = np.argsort(qs, kind="mergesort")
+    return pos[order], qs[order]
+
+
+@_jit
+def _fill_table(T, M, first, last, code, crit, imode, P1, P0, Ea, Fj, Oc, B, fac, res):
+    """T[j, b] = M[j, b] x the intervention and critique factors, 0 outside the bands."""
+    plain = code < 0 and crit < 0
+    for j in range(B):
+        for b in range(B):
+            T[j, b] = 0.0
+        lo, hi = first[j], last[j]
+        if plain:
+            for b in range(lo, hi + 1):
+                T[j, b] = M[j, b]
+        else:
+            _row_factors(j, lo, hi, code, crit, imode, P1, P0, Ea, Fj, Oc, B, fac, res)
+            for b in range(lo, hi + 1):
+                T[j, b] = M[j, b] * fac[b]
+
+
+@_jit
+def _prepare(q, cached, state, cslot_of, kslot_of, key_cfg, key_code, key_crit, shifts, rate,
+             sigma, B, cut, M, Dm, Ds, dZm, dZs, first, last, lost, zbuf, tbuf, pbuf, T, imode,
+             P1, P0, Ea, Fj, Oc, fac, res):
+    """The slots of key q's transition and table, built first where they are not kept."""
+    g = key_cfg[q]
+    if cached:
+        return cslot_of[g], kslot_of[q]
+    if state[0] != g:
+        build_transition(shifts[g], rate, sigma, B, cut, M[0], Dm[0], Ds[0], dZm[0], dZs[0],
+                         first[0], last[0], lost[0], zbuf, tbuf, pbuf)
+        state[0] = g
+        state[1] = -1
+    if state[1] != q:
+        _fill_table(T[0], M[0], first[0], last[0], key_code[q], key_crit[q], imode, P1, P0,
+                    Ea, Fj, Oc, B, fac, res)
+        state[1] = q
+    return 0, 0
+
+
+@_jit
+def _contract(Wk, q, c, key_cfg, key_code, key_crit, M, Dm, Ds, dZm, dZs, first, last, imode,
+              P1, P0, Ea, Fj, Oc, B, fac, res, centres, g_mu, g_muc, g_sig, acc, g_i1, g_c):
+    """Key q's summed pair posteriors xi = Wk x T, contracted with the derivatives of its log
+    factors: eq 5.1's mean and sigma_t (per configuration), eq 5.2's logit, eq 5.3 by bin
+    difference."""
+    g = key_cfg[q]
+    code, crit = key_code[q], key_crit[q]
+    plain = code < 0 and crit < 0
+    gm = 0.0
+    gmc = 0.0
+    gs = 0.0
+    gi0 = 0.0
+    gib = 0.0
+    gij = 0.0
+    for j in range(B):
+        lo, hi = first[c, j], last[c, j]
+        if hi < lo:
+            continue
+        if not plain:
+            _row_factors(j, lo, hi, code, crit, imode, P1, P0, Ea, Fj, Oc, B, fac, res)
+        s = 0.0
+        dm = 0.0
+        ds = 0.0
+        ri = 0.0
+        rib = 0.0
+        for b in range(lo, hi + 1):
+            w = Wk[j, b]
+            o = 1.0 if plain else fac[b]
+            wo = w * o
+            x = wo * M[c, j, b]
+            s += x
+            dm += wo * Dm[c, j, b]
+            ds += wo * Ds[c, j, b]
+            if code >= 0:
+                ri += x * res[b]
+                rib += x * res[b] * centres[b]
+            if crit >= 0:
+                g_c[crit, b - j + B - 1] += x
+        y = dm - s * dZm[c, j]
+        gm += y
+        gmc += y * centres[j]
+        gs += ds - s * dZs[c, j]
+        gi0 += ri
+        gib += rib
+        gij += ri * centres[j]
+    g_mu[g] += gm
+    g_muc[g] += gmc
+    g_sig[g] += gs
+    if code >= 0:
+        acc[0] += gi0
+        acc[1] += gib
+        acc[2] += gij
+        if code % 2 == 1:
+            g_i1[0] += gi0
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy")
 def evaluate(rows, row_group, kinds, B, alpha0, cfg_p, cfg_prev, cfg_i, cfg_e, key_cfg,
              key_code, key_crit, step_key, step_f, seq_start, gseq_start, gseq, gcfg_start,
-             gcfg, g_uses_e, g_uses_crit, g_steps, cache_slots, loglik, grad, share, bad,
+             gcfg, gkey_start, gkey, g_uses_e, g_uses_crit, budget, loglik, grad, share, bad,
              estimate):
     """Every row (R, P) over its group's sequences (rows in parallel; each is independent)."""
     R = rows.shape[0]
@@ -773,10 +925,11 @@ def evaluate(rows, row_group, kinds, B, alpha0, cfg_p, cfg_prev, cfg_i, cfg_e, k
         g = row_group[r]
         seqs = gseq[gseq_start[g]:gseq_start[g + 1]]
         cfgs = gcfg[gcfg_start[g]:gcfg_start[g + 1]]
+        keys = gkey[gkey_start[g]:gkey_start[g + 1]]
         ll, sh, bd, est = evaluate_row(rows[r], kinds, B, alpha0, cfg_p, cfg_prev, cfg_i, cfg_e,
                                        key_cfg, key_code, key_crit, step_key, step_f,
-                                       seq_start, seqs, cfgs, cache_slots, g_uses_e[g],
-                                       g_uses_crit[g], g_steps[g], grad[r])
+                                       seq_start, seqs, cfgs, keys, budget, g_uses_e[g],
+                                       g_uses_crit[g], grad[r])
         loglik[r] = ll
         share[r] = sh
         bad[r] = bd

@@ -28,13 +28,14 @@ _MAXFUN = 15000
 
 def steps(x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, maxiter: int = 15000,
           ftol: float = 2.220446049250313e-09, gtol: float = 1e-05, maxcor: int = 10,
-          maxls: int = 20):
+          maxls: int = 20, counter: list | None = None):
     """Minimise over the box [lo, hi] from ``x0``; a generator.
 
     Yields a point (a fresh array) and expects ``(f, g)`` to be sent back; ends (its
     ``StopIteration.value``) with ``(x, f, iterations, success, message_code)``, as
     ``scipy.optimize.minimize(method="L-BFGS-B", bounds=..., options=...)`` would give ``x``,
-    ``fun``, ``nit`` and ``success``. Every bound must be finite.
+    ``fun``, ``nit`` and ``success``. Every bound must be finite. ``counter[0]``, when given,
+    holds the number of iterations completed so far.
     """
     from scipy.optimize import _lbfgsb
 
@@ -70,6 +71,8 @@ def steps(x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, maxiter: int = 15000,
             nfev += 1
         elif task[0] == 1:
             iterations += 1
+            if counter is not None:
+                counter[0] = iterations
             if iterations >= maxiter:
                 task[0], task[1] = 5, 504
             elif nfev > _MAXFUN:

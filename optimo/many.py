@@ -65,7 +65,7 @@ class ManyObjective:
     """
 
     def __init__(self, groups: Sequence[Sequence[Evidence]], bins: int, template: Objective,
-                 priors: Sequence, prior=None) -> None:
+                 priors: Sequence, prior=None, threads: int = 1) -> None:
         self.groups = [[g] if isinstance(g, Evidence) else list(g) for g in groups]
         if len(priors) != len(self.groups):
             raise ValueError(f"{len(priors)} priors for {len(self.groups)} groups")
@@ -74,14 +74,16 @@ class ManyObjective:
         seqs = [s for g in self.groups for s in g]
         ids = np.array([n for n, g in enumerate(self.groups) for _ in g], dtype=np.int64)
         terms = ("trust", "i")[:2 if template.advised else 1 if template.reverting else 0]
-        self.lik = GroupedLikelihood(seqs, ids, self.bins, prior, terms)
+        self.threads = threads
+        self.lik = GroupedLikelihood(seqs, ids, self.bins, prior, terms, threads)
         self.reports = np.array([sum(int(np.count_nonzero(~np.isnan(s.f))) for s in g)
                                  for g in self.groups])
         self._exact = HistogramBackend(bins=self.bins)
         self.size, self.free = template.size, template.free
 
     def with_bins(self, bins: int) -> ManyObjective:
-        return ManyObjective(self.groups, bins, self.template, self.priors, self.prior)
+        return ManyObjective(self.groups, bins, self.template, self.priors, self.prior,
+                             self.threads)
 
     def log_prior(self, us: np.ndarray, gids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         value, grad = np.zeros(len(us)), np.zeros_like(us)
@@ -210,7 +212,7 @@ def fit_many(train: Sequence[Evidence | Sequence[Evidence]], priors: Sequence | 
              sigma_t=None, sigma_f=None, w_tr=None, w_ti=None, prior_sd=None, prior=None,
              bins: int = 300, coarse_bins: int | None = 60, refine: int = 2,
              max_iter: int = 400, stall: tuple[int, float] | None = None,
-             backend=None) -> ManyFit:
+             backend=None, threads: int = 1) -> ManyFit:
     """Fit many users at once, each under their own prior (maximum a posteriori).
 
     Parameters
@@ -236,6 +238,8 @@ def fit_many(train: Sequence[Evidence | Sequence[Evidence]], priors: Sequence | 
         ``stall[0]`` evaluations (see :func:`optimo.fitting._ascend`).
     backend : belief backend, optional
         Backend of the returned models (``HistogramBackend(bins)`` by default).
+    threads : int
+        Threads of the engine (the results do not depend on it).
 
     Returns
     -------
@@ -275,7 +279,8 @@ def fit_many(train: Sequence[Evidence | Sequence[Evidence]], priors: Sequence | 
             gids.append(g)
     gids = first_gids = np.array(gids, dtype=np.int64)
     staged = coarse_bins is not None and coarse_bins < bins
-    objective = ManyObjective(groups, coarse_bins if staged else bins, template, priors, prior)
+    objective = ManyObjective(groups, coarse_bins if staged else bins, template, priors, prior,
+                              threads)
     tols = dict(stall=stall)
     if staged:
         tols.update(ftol=1e-8, gtol=1e-3)

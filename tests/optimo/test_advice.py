@@ -164,21 +164,23 @@ def test_gradient_in_w_ti_and_the_tied_w_it_matches_finite_differences():
         fd = (ll(params.replace(**{name: getattr(params, name) + h}))
               - ll(params.replace(**{name: getattr(params, name) - h}))) / (2 * h)
         assert grad[j] == pytest.approx(fd, rel=1e-5)
-    # the objective climbs w_it with w_id = -w_it: its coordinate's slope has both terms
-    obj = Objective(seqs, 80, params.sigma_t, params.sigma_f, None, default_population(),
-                    {}, (False, False), "auto", 0.1, False, -0.08, True)
-    assert obj.engine == "exact" and obj.size == len(NAMES)
-    assert not obj.free[NAMES.index("w_id")]
-    u = obj.point(params)
-    _, g_u, _ = obj(u[None])
-    for name in ("w_it", "w_ti"):
-        j = NAMES.index(name)
-        up, down = u.copy(), u.copy()
-        up[j] += 1e-5
-        down[j] -= 1e-5
-        fd = (obj(up[None])[0][0] - obj(down[None])[0][0]) / 2e-5
-        assert g_u[0, j] == pytest.approx(fd, rel=1e-5, abs=1e-6)
-    assert obj.params(u).w_id == -obj.params(u).w_it
+    # the objective climbs w_it with w_id = -w_it: its coordinate's slope has both terms (on
+    # the engine the fit takes, and on the exact one)
+    for engine, want in (("auto", "grouped"), ("exact", "exact")):
+        obj = Objective(seqs, 80, params.sigma_t, params.sigma_f, None, default_population(),
+                        {}, (False, False), engine, 0.1, False, -0.08, True)
+        assert obj.engine == want and obj.size == len(NAMES)
+        assert not obj.free[NAMES.index("w_id")]
+        u = obj.point(params)
+        _, g_u, _ = obj(u[None])
+        for name in ("w_it", "w_ti"):
+            j = NAMES.index(name)
+            up, down = u.copy(), u.copy()
+            up[j] += 1e-5
+            down[j] -= 1e-5
+            fd = (obj(up[None])[0][0] - obj(down[None])[0][0]) / 2e-5
+            assert g_u[0, j] == pytest.approx(fd, rel=1e-5, abs=1e-6)
+        assert obj.params(u).w_id == -obj.params(u).w_it
 
 
 @pytest.mark.parametrize("compiled", [False, True])
@@ -214,7 +216,7 @@ def _sampled(w_ti, seed, users=1):
 def test_w_ti_is_recovered_from_data_sampled_with_it(seed):
     ev = _sampled(-0.03, seed)
     model = optimo.fit(ev, restarts=2, seed=seed, w_ti="fit", bins=60, coarse_bins=None)
-    assert model.summary["w_ti_fitted"] and model.summary["engine"] == "exact"
+    assert model.summary["w_ti_fitted"] and model.summary["engine"] == "grouped"
     assert -0.06 < model.params.w_ti < -0.01
     assert model.params.w_id == -model.params.w_it
 
@@ -309,20 +311,23 @@ def test_a_cohort_learns_w_ti_holds_what_prior_sd_holds_and_starts_from_the_user
         p = model.params
         assert p.w_id == -p.w_it and abs(p.w_it) < 0.01
     assert "w_ti" in fit.table().columns and fit.pooled.params.w_ti < 0
-    from threadpoolctl import threadpool_limits
+    # the users alone are the batched fits of each user by themselves, with the seeds a
+    # cohort gives its users
+    from optimo.many import fit_many
 
     seeds = np.random.SeedSequence(0).spawn(len(advised_cohort))
     for (user, ev), child in zip(advised_cohort.items(), seeds):
-        kw["seed"] = np.random.default_rng(child)
-        with threadpool_limits(limits=1):       # as the cohort's users are fitted
-            assert fit.alone[user].params == optimo.fit(ev, **kw).params
+        starts = optimo.default_population(3.0).sample(np.random.default_rng(child), 1, 14)
+        alone = fit_many([ev], starts=[list(starts)], bins=40, coarse_bins=None,
+                         w_ti="fit", prior_sd={"w_it": 1e-3})
+        assert fit.alone[user].params == alone.models[0].params
 
 
 def test_a_cohort_shares_a_fixed_w_ti(advised_cohort):
     # the second round starts users from predicted optima, rebuilt with the shared w_ti and
     # the tie w_id = -w_it
     fit = optimo.fit_cohort(advised_cohort, restarts=1, seed=0, bins=40, coarse_bins=None,
-                            w_ti=-0.05, max_rounds=2)
+                            w_ti=-0.05, max_rounds=2, spread="eb")
     assert fit.summary["rounds"] == 2 and not fit.summary["w_ti_fitted"]
     assert fit.population.w_ti == -0.05 and fit.pooled.params.w_ti == -0.05
     for model in fit.models.values():

@@ -13,17 +13,25 @@ from optimo.cohort import _empirical_bayes, _Picture
 N = len(optimo.PERSONAL)
 
 
-def test_empirical_bayes_maximises_the_gaussian_marginal_likelihood():
+def _quadratic_users(seed: int, n: int = 800, central: bool = False):
     # users whose log-likelihoods are exactly quadratic: y_j observed with precision c_j around
     # u_j ~ N(mu, tau^2), so y_j ~ N(mu, tau^2 + 1/c_j) and (mu, tau) has a marginal likelihood
-    # that scipy can maximise directly
-    rng = np.random.default_rng(0)
-    n = 800
+    # that scipy can maximise directly (``central``: every y_j well inside the natural bounds)
+    rng = np.random.default_rng(seed)
     mu, tau = rng.uniform(-4, -1, N), rng.uniform(0.5, 2.0, N)   # inside the natural bounds
     c = rng.uniform(0.2, 5.0, (n, N))
+    if central:
+        lo, hi = natural.natural_bounds(N)
+        mu = np.clip((lo + hi) / 2, -5, 5) + rng.uniform(-0.5, 0.5, N)
+        tau, c = rng.uniform(0.3, 1.0, N), rng.uniform(1.0, 5.0, (n, N))
     y = mu + rng.normal(size=(n, N)) * np.sqrt(tau**2 + 1 / c)
     pictures = [_Picture(u=y[j], grad=np.zeros(N), curv=np.diag(c[j]), loglik=0.0)
                 for j in range(n)]
+    return pictures, y, c
+
+
+def test_empirical_bayes_maximises_the_gaussian_marginal_likelihood():
+    pictures, y, c = _quadratic_users(0)
     hyper = optimo.Population(np.zeros(12), np.full(12, 5.0))
     pop, predicted = _empirical_bayes(pictures, hyper, hyper)
     for k in range(N):
@@ -46,6 +54,40 @@ def test_empirical_bayes_maximises_the_gaussian_marginal_likelihood():
     np.testing.assert_allclose(np.stack(predicted), want, rtol=1e-6, atol=1e-9)
     capped = np.abs(posterior - y) > reach
     assert 0 < capped.sum() < 0.05 * capped.size     # the cap binds, and only rarely
+
+
+def test_em_steps_climb_the_marginal_likelihood_and_rest_at_its_maximum():
+    from optimo.cohort import _em_step, _laplace_marginal
+
+    pictures, y, _ = _quadratic_users(1, n=300, central=True)
+    lo, hi = natural.natural_bounds(N)
+    assert np.all((y > lo + 1) & (y < hi - 1))
+    hyper = optimo.Population(np.zeros(12), np.full(12, 5.0))
+    pop, value = hyper, _laplace_marginal(pictures, hyper, hyper)
+    for _ in range(20):                 # from the hyperprior, every step climbs
+        pop, _ = _em_step(pictures, pop, hyper)
+        after = _laplace_marginal(pictures, pop, hyper)
+        assert after > value
+        value = after
+    top, _ = _empirical_bayes(pictures, hyper, hyper)
+    assert _laplace_marginal(pictures, top, hyper) >= value
+    rest, _ = _em_step(pictures, top, hyper)     # the maximum is a fixed point
+    np.testing.assert_allclose(rest.mean[:N], top.mean[:N], atol=2e-5)
+    np.testing.assert_allclose(rest.sd[:N], top.sd[:N], rtol=2e-5)
+
+
+def test_one_step_moves_no_further_than_the_pictures_hold():
+    # users whose quadratic pictures, read literally, put the population far away (a slope
+    # that keeps rising): one step goes to the users' posterior means, not to the closed
+    # form's distant maximum
+    pictures = [_Picture(u=np.zeros(N), grad=np.full(N, 5.0), curv=np.eye(N) * 1e-3,
+                         loglik=0.0) for _ in range(20)]
+    pop = optimo.Population(np.zeros(12), np.full(12, 1.0))
+    from optimo.cohort import _em_step
+
+    new, predicted = _em_step(pictures, pop, pop)
+    assert np.all(np.abs(new.mean[:N]) < 6.0)
+    assert np.all(np.abs(np.stack(predicted)) <= 3 * new.sd[:N] + 1e-9)
 
 
 def test_the_hyperprior_keeps_uninformed_parameters_where_it_puts_them():

@@ -210,7 +210,7 @@ def test_noise_scales_fitted_with_theta():
     base = datasets.synthetic.cohort_base().replace(sigma_t=0.04)
     ev = [u.evidence for u in datasets.sample_cohort(3, seed=2, base=base, sessions=4)]
     model = optimo.fit(ev, restarts=3, seed=0, sigma_t="fit", bins=100, coarse_bins=40)
-    assert model.summary["noise_fitted"] == ["sigma_t"] and model.summary["engine"] == "dense"
+    assert model.summary["noise_fitted"] == ["sigma_t"] and model.summary["engine"] == "grouped"
     assert 0.02 < model.params.sigma_t < 0.08 and model.params.sigma_f == pytest.approx(0.1)
     pop = optimo.default_population(3.0, 0.005, 0.1)
     u = population.to_natural(np.concatenate([model.params.vector(), [model.params.sigma_t,

@@ -297,7 +297,7 @@ def test_gradient_in_the_rate_matches_finite_differences(rate):
         assert gd[0, 10] == pytest.approx(by_sigma, rel=1e-5, abs=1e-6)
 
 
-@pytest.mark.parametrize("engine", ["dense", "exact"])
+@pytest.mark.parametrize("engine", ["grouped", "dense", "exact"])
 def test_objective_gradient_in_the_rate_coordinate(engine):
     rng = np.random.default_rng(9)
     seqs = _sequences(rng, 3)
@@ -347,7 +347,7 @@ def test_the_rate_is_recovered_from_data_sampled_with_it(rate, seed):
     start = optimo.default_population().centre().replace(sigma_t=0.05, sigma_f=0.05)
     model = optimo.fit(seqs, restarts=0, init=[start], population=None, sigma_t=0.05,
                        sigma_f=0.05, w_tr="fit", bins=30, coarse_bins=None)
-    assert model.summary["w_tr_fitted"] and model.summary["engine"] == "dense"
+    assert model.summary["w_tr_fitted"] and model.summary["engine"] == "grouped"
     assert model.params.w_tr == pytest.approx(rate, abs=0.03)
     # the level it reverts to under flawless performance
     if rate:
