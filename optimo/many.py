@@ -70,6 +70,15 @@ class ManyObjective:
         if len(priors) != len(self.groups):
             raise ValueError(f"{len(priors)} priors for {len(self.groups)} groups")
         self.template, self.priors, self.prior = template, list(priors), prior
+        # users often share one prior object (a cohort's population): evaluate it once per call
+        self._distinct: list = []
+        self._prior_index: list[int] = []
+        ids: dict[int, int] = {}
+        for p in self.priors:
+            if id(p) not in ids:
+                ids[id(p)] = len(self._distinct)
+                self._distinct.append(p)
+            self._prior_index.append(ids[id(p)])
         self.bins = int(bins)
         seqs = [s for g in self.groups for s in g]
         ids = np.array([n for n, g in enumerate(self.groups) for _ in g], dtype=np.int64)
@@ -86,10 +95,12 @@ class ManyObjective:
                              self.threads)
 
     def log_prior(self, us: np.ndarray, gids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each row's log prior and its gradient, one evaluation per distinct prior object."""
         value, grad = np.zeros(len(us)), np.zeros_like(us)
-        for g in np.unique(gids).tolist():
-            rows = np.flatnonzero(gids == g)
-            value[rows], grad[rows] = self.template.log_prior(us[rows], self.priors[g])
+        which = np.array([self._prior_index[g] for g in gids.tolist()])
+        for n in np.unique(which).tolist():
+            rows = np.flatnonzero(which == n)
+            value[rows], grad[rows] = self.template.log_prior(us[rows], self._distinct[n])
         return value, grad
 
     def ceiling(self, thetas: np.ndarray, gids: np.ndarray) -> np.ndarray:
