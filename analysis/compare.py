@@ -171,7 +171,10 @@ class Comparison:
     skipped_users : dict
         User -> why the user is not scored.
     seconds : dict
-        Model -> seconds spent fitting and forecasting.
+        Model -> seconds spent fitting and forecasting (a fit shared by several models is
+        counted where it was first made).
+    notes : dict
+        Model -> what it chose, for models that choose for themselves (``OPTIMo_auto``).
     alpha : float
         Significance level of the correlation columns.
     """
@@ -183,6 +186,7 @@ class Comparison:
     skipped_users: dict = field(default_factory=dict)
     seconds: dict = field(default_factory=dict)
     alpha: float = 0.10
+    notes: dict = field(default_factory=dict)
 
     @property
     def users(self) -> list:
@@ -236,7 +240,7 @@ class Comparison:
         (None where a score is undefined, the string "inf" where a log-loss is infinite)."""
         table = self.table()
         out = {"alpha": self.alpha, "users": [_plain(u) for u in self.users],
-               "not_applicable": self.not_applicable,
+               "not_applicable": self.not_applicable, "notes": self.notes,
                "skipped_users": {str(k): v for k, v in self.skipped_users.items()},
                "models": {}}
         for name in self.models:
@@ -269,7 +273,10 @@ class Comparison:
                          f"{_num(r['logloss_mean'], 2)} | {int(r['users'])} |")
         for name, why in self.not_applicable.items():
             lines.append(f"| {name} | not applicable: {why} | | | | | |")
-        return "\n".join(lines) + "\n"
+        text = "\n".join(lines) + "\n"
+        if self.notes:
+            text += "\n" + "\n".join(f"{name} {note}." for name, note in self.notes.items()) + "\n"
+        return text
 
     def __repr__(self) -> str:
         return (f"Comparison({len(self.models)} models x {len(self.users)} users; "
@@ -310,7 +317,9 @@ def _plain(v):
 def default_models(jobs: int = 1, restarts: int = 10, seed: int = 0, progress: bool = False,
                    names: Sequence[str] | None = None) -> list[TrustModel]:
     """The models called ``names`` (from :func:`model_names`; :func:`default_names` when
-    omitted), built with shared OPTIMo fits: variants that differ only in mode cost one fit."""
+    omitted), built with shared OPTIMo fits: variants of one window and family share one
+    :class:`~analysis.baselines.optimo_models.OPTIMoFits` (the pooled fit, the inner fold),
+    and ``OPTIMo_auto`` shares those of the fine window."""
     from .baselines import optimo_models
     from .baselines.registry import build
 
@@ -319,17 +328,24 @@ def default_models(jobs: int = 1, restarts: int = 10, seed: int = 0, progress: b
     if unknown:
         raise ValueError(f"unknown model(s) {unknown}; choose from {model_names()}")
     shared: dict = {}
+
+    def fits(window, family):
+        if (window, family) not in shared:
+            shared[(window, family)] = optimo_models.OPTIMoFits(
+                window, restarts=restarts, seed=seed, jobs=jobs, progress=progress,
+                **optimo_models.FAMILIES[family])
+        return shared[(window, family)]
+
     out = []
     for name in chosen:
-        if name.startswith("OPTIMo_"):
+        if name == "OPTIMo_auto":
+            out.append(optimo_models.OPTIMoAuto(
+                {"thesis" if fam == "" else fam: fits("fine", fam)
+                 for fam in optimo_models.FAMILIES}, name=name))
+        elif name.startswith("OPTIMo_"):
             parts = name.split("_")
             window, mode, family = parts[1], parts[2], "_".join(parts[3:])
-            if (window, family) not in shared:
-                shared[(window, family)] = optimo_models.OPTIMoFits(
-                    window, restarts=restarts, seed=seed, jobs=jobs, progress=progress,
-                    **optimo_models.FAMILIES[family])
-            out.append(optimo_models.OPTIMoModel(mode, fits=shared[(window, family)],
-                                                 name=name))
+            out.append(optimo_models.OPTIMoModel(mode, fits=fits(window, family), name=name))
         else:
             out.append(build(name))
     return out
@@ -337,7 +353,8 @@ def default_models(jobs: int = 1, restarts: int = 10, seed: int = 0, progress: b
 
 def model_names() -> list[str]:
     """Names :func:`default_models` and ``trustseek compare --models`` accept, in table order:
-    ``OPTIMo_<window>_<mode>`` as in the thesis, ``OPTIMo_<window>_<mode>_rev`` with mean
+    ``OPTIMo_auto`` (:mod:`optimo.auto`), ``OPTIMo_<window>_<mode>`` as in the thesis (and the
+    mode ``archetypes``, :mod:`optimo.archetypes`), ``OPTIMo_<window>_<mode>_rev`` with mean
     reversion and fitted noise scales, ``OPTIMo_<window>_<mode>_adv`` with the
     intervention as a cause of trust as well
     (:data:`analysis.baselines.optimo_models.FAMILIES`), then the baselines."""
@@ -346,21 +363,26 @@ def model_names() -> list[str]:
 
     optimo_names = [f"OPTIMo_{w}_{m}" + (f"_{family}" if family else "")
                     for family in FAMILIES for w in ("fine", "coarse") for m in MODES]
-    return optimo_names + list(NAMES)
+    return ["OPTIMo_auto"] + optimo_names + list(NAMES)
 
 
 def default_names() -> list[str]:
-    """What a comparison runs unless told otherwise: the thesis's OPTIMo variants, two
-    reverting ones at W = 3 s (``OPTIMo_fine_alone_rev``, the best of all on reputation-driven
-    cohorts, and ``OPTIMo_fine_pooled_rev``), the pooled one whose interventions move trust
-    (``OPTIMo_fine_pooled_adv``, the best OPTIMo on the hybrid VR data) and every baseline. A
-    reverting fit runs on the exact engine, 5-12 times slower than the thesis's model on
-    100-window users (``benchmarks/optimo_reversion.py``); the other variants are there by
-    name."""
-    names = model_names()
-    thesis = [n for n in names if n.startswith("OPTIMo_") and len(n.split("_")) == 3]
-    return thesis + ["OPTIMo_fine_alone_rev", "OPTIMo_fine_pooled_rev",
-                     "OPTIMo_fine_pooled_adv"] + [n for n in names if not n.startswith("OPTIMo_")]
+    """What a comparison runs unless told otherwise (:data:`DEFAULT_NAMES`)."""
+    return list(DEFAULT_NAMES)
+
+
+#: The default models: the automatic choice; the thesis's six OPTIMo variants (Table 5-2);
+#: the pooled fits of the two families beyond the thesis; the "adv" family's personal
+#: variants (cohort and archetypes); every baseline.
+DEFAULT_NAMES = (
+    "OPTIMo_auto",
+    "OPTIMo_fine_cohort", "OPTIMo_fine_alone", "OPTIMo_fine_pooled",
+    "OPTIMo_coarse_cohort", "OPTIMo_coarse_alone", "OPTIMo_coarse_pooled",
+    "OPTIMo_fine_pooled_rev", "OPTIMo_fine_pooled_adv", "OPTIMo_fine_cohort_adv",
+    "OPTIMo_fine_archetypes_adv",
+    "persistence", "ARMAV_online", "ARMAV_perf", "ARMAV_aggr", "DeltaT_online", "DeltaT_gt",
+    "DeltaT_aggr", "AUTC", "Beta_person", "Beta_population",
+)
 
 
 def compare_models(data, models: Sequence[TrustModel | str] | None = None,
@@ -408,7 +430,8 @@ def compare_models(data, models: Sequence[TrustModel | str] | None = None,
     names = [m.name for m in models]
     if len(set(names)) != len(names):
         raise ValueError(f"model names must be unique, got {names}")
-    rows, forecasts, not_applicable, seconds = [], {}, {}, {}
+    _prefit(models, splits, jobs, progress)
+    rows, forecasts, not_applicable, seconds, notes = [], {}, {}, {}, {}
     bar = _progress(models, progress, "models")
     for model in bar:
         began = time.perf_counter()
@@ -420,8 +443,9 @@ def compare_models(data, models: Sequence[TrustModel | str] | None = None,
             not_applicable[model.name] = str(why)
             log.info("%s is not applicable: %s", model.name, why)
             continue
-        for split in _progress(splits, progress, model.name, leave=False):
-            forecast = model.predict(split)
+        if hasattr(model, "describe_choice"):
+            notes[model.name] = model.describe_choice()
+        for split, forecast in zip(splits, _forecasts(model, splits, jobs, progress)):
             observed = split.targets["feedback"].to_numpy(dtype=float)
             forecasts[(model.name, split.user)] = (observed, forecast)
             rows.append({"model": model.name, "user": split.user,
@@ -429,7 +453,68 @@ def compare_models(data, models: Sequence[TrustModel | str] | None = None,
         seconds[model.name] = time.perf_counter() - began
     scored = [n for n in names if n not in not_applicable]
     table = pd.DataFrame(rows, columns=None if rows else ["model", "user", *SCORES])
-    return Comparison(table, forecasts, scored, not_applicable, skipped, seconds, alpha)
+    return Comparison(table, forecasts, scored, not_applicable, skipped, seconds, alpha, notes)
+
+
+def _forecasts(model, splits, jobs: int, progress: bool) -> list:
+    """``model.predict`` of every split, in order; an OPTIMo variant's users are spread over
+    ``jobs`` processes (each forecast is the same wherever it is made)."""
+    from .baselines.optimo_models import OPTIMoModel
+
+    if jobs < 2 or not isinstance(model, OPTIMoModel) or len(splits) < 2 * jobs:
+        return [model.predict(s) for s in _progress(splits, progress, model.name, leave=False)]
+    from joblib import Parallel, delayed
+
+    chunks = [list(c) for c in np.array_split(np.arange(len(splits)), jobs)]
+    parts = Parallel(n_jobs=jobs)(
+        delayed(_predict_chunk)(model, [splits[n] for n in chunk]) for chunk in chunks)
+    return [f for part in parts for f in part]
+
+
+def _predict_chunk(model, splits) -> list:
+    return [model.predict(s) for s in splits]
+
+
+def _prefit(models, splits, jobs: int, progress: bool) -> None:
+    """With ``jobs`` > 1, the OPTIMo fits the models share (one per window and family) are made
+    side by side in worker processes (each on one thread of the likelihood engine) before the
+    models are scored; every fit is the same whatever the process or thread it runs in."""
+    from .baselines.optimo_models import OPTIMoAuto, OPTIMoModel
+
+    if jobs < 2:
+        return
+    needs: dict = {}
+    for model in models:
+        if isinstance(model, OPTIMoAuto):
+            for fits in model.family_fits.values():
+                needs.setdefault(id(fits), [fits, set()])[1].update({"pooled", "inner"})
+        elif isinstance(model, OPTIMoModel):
+            needs.setdefault(id(model.fits), [model.fits, set()])[1].add(model.mode)
+    if len(needs) < 2:
+        return
+    from joblib import Parallel, delayed
+
+    # the costliest first (archetypes, then cohorts), so that the last ones to start are short
+    cost = {"archetypes": 4, "cohort": 2, "alone": 1, "inner": 1, "pooled": 1}
+    order = sorted(needs.values(), key=lambda item: -sum(cost[m] for m in item[1]))
+    log.info("fitting %d shared OPTIMo fits in %d processes", len(order), jobs)
+    made = Parallel(n_jobs=min(jobs, len(order)))(
+        delayed(_make_fits)(fits, splits, sorted(modes)) for fits, modes in order)
+    for (fits, _), candidates in zip(order, made):
+        fits.adopt(splits, candidates)
+
+
+def _make_fits(fits, splits, modes):
+    """In a worker: the shared fits' :class:`optimo.candidates.Candidates` with ``modes`` made
+    (``inner`` the inner fold), on one engine thread."""
+    candidates = fits.candidates(splits)
+    candidates.jobs = 1
+    for mode in modes:
+        if mode == "inner":
+            candidates.inner()
+        else:
+            candidates.models(mode)
+    return candidates
 
 
 def _progress(items, show: bool, desc: str, leave: bool = True):

@@ -32,10 +32,14 @@ def __getattr__(name):
         from .particle import ParticleBackend
 
         return ParticleBackend
-    if name == "fit":
-        from .fitting import fit
+    if name in ("fit", "fit_pooled"):
+        from . import fitting
 
-        return fit
+        return getattr(fitting, name)
+    if name == "fit_archetypes":
+        from .archetypes import fit_archetypes
+
+        return fit_archetypes
     if name == "ModelAverage":
         from .average import ModelAverage
 

@@ -47,16 +47,10 @@ import numpy as np
 import pandas as pd
 from scipy.special import logsumexp
 
-from .cohort import (
-    _EXTRA,
-    _inverse,
-    _Picture,
-    _pictures,
-    _pooled,
-    _template_options,
-)
+from .cohort import _EXTRA, Setup, _inverse, _Picture, _pictures, _template_options
 from .evidence import Evidence
-from .fitting import POLISH_STALL, resolve_advice, resolve_population, resolve_reversion
+from .fitting import POLISH_STALL, REFINE_BINS, fit_pooled
+from .histogram import HistogramBackend
 from .many import fit_many, template_objective
 from .model import OPTIMo
 from .params import PERSONAL
@@ -208,7 +202,8 @@ def fit_archetypes(train: Mapping, k: int | str = "bic", max_k: int = 3, restart
                    population: Population | str = "default", window_s: float | None = None,
                    sigma_t=None, sigma_f=None, w_tr=None, w_ti=None,
                    prior_sd: dict[str, float] | None = None, prior=None, bins: int = 300,
-                   coarse_bins: int | None = 60, rounds: int = 3, spread: float = 1.0,
+                   coarse_bins: int | None = 60, rounds: int = 2, spread: float = 1.0,
+                   centre: OPTIMo | None = None,
                    stall: tuple[int, float] | None = (10, 1e-4)) -> ArchetypeFit:
     """Learn trust archetypes from a cohort (module docstring) and fit every user under them.
 
@@ -227,6 +222,9 @@ def fit_archetypes(train: Mapping, k: int | str = "bic", max_k: int = 3, restart
     spread : float
         The spread of the single population (a multiple of the hyperprior's) under which the
         users are first fitted, before there are archetypes.
+    centre : OPTIMo, optional
+        The users' pooled fit with these options (:func:`optimo.fit_pooled`), when made
+        already.
 
     Returns
     -------
@@ -244,26 +242,19 @@ def fit_archetypes(train: Mapping, k: int | str = "bic", max_k: int = 3, restart
     if isinstance(rounds, bool) or not isinstance(rounds, int) or rounds < 1:
         raise ValueError(f"rounds must be a positive integer, got {rounds!r}")
     began = time.perf_counter()
-    fit_noise = (sigma_t == "fit", sigma_f == "fit")
-    hyper, window_s, start_t, start_f = resolve_population(population, window_s, sigma_t,
-                                                           sigma_f)
-    fit_reversion, start_r = resolve_reversion(w_tr, hyper)
-    fit_advice, start_a = resolve_advice(w_ti, hyper)
     users = list(train)
     seqs = [train[u] for u in users]
-    options = dict(window_s=window_s, sigma_t="fit" if fit_noise[0] else start_t,
-                   sigma_f="fit" if fit_noise[1] else start_f, prior=prior,
-                   w_tr="fit" if fit_reversion else start_r,
-                   w_ti="fit" if fit_advice else start_a, prior_sd=dict(prior_sd or {}))
-    base = hyper
-    if (hyper.w_tr, hyper.w_ti) != (start_r, start_a):
-        base = dataclasses.replace(hyper, w_tr=start_r, w_ti=start_a)
-    work = coarse_bins if coarse_bins is not None and coarse_bins < bins else bins
+    setup = Setup.of(seqs, population, window_s, sigma_t, sigma_f, w_tr, w_ti, prior,
+                     prior_sd, bins, coarse_bins)
+    hyper, base, options, work = setup.hyper, setup.base, setup.options, setup.work
+    window_s, fit_noise = setup.window_s, setup.fit_noise
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1):
-        pooled = _pooled(seqs, restarts, seed, hyper, bins, coarse_bins, options, jobs, stall)
-    template, _, _ = template_objective(seqs[:1], base, **_template_options(options), bins=work)
+        pooled = centre if centre is not None else fit_pooled(
+            seqs, restarts, seed, population=hyper, bins=bins, coarse_bins=coarse_bins,
+            threads=jobs, **options)
+    template = setup.template
     size, free = template.size, template.free
     u_pool = template.point(pooled.params)
     mean = base.mean.copy()
@@ -303,11 +294,16 @@ def fit_archetypes(train: Mapping, k: int | str = "bic", max_k: int = 3, restart
     final = fit_many(seqs, priors=[mixture] * len(seqs), starts=[[u] for u in optima],
                      population=base, bins=work, coarse_bins=None, stall=stall, threads=jobs,
                      **options)
-    if work < bins:            # the optimum moves little between resolutions: a short polish
+    polish = min(REFINE_BINS, bins)
+    if work < polish:          # a short climb at REFINE_BINS; the models predict at ``bins``
         final = fit_many(seqs, priors=[mixture] * len(seqs),
                          starts=[[template.point(m.params)] for m in final.models],
-                         population=base, bins=bins, coarse_bins=None, stall=POLISH_STALL,
-                         threads=jobs, **options)
+                         population=base, bins=polish, coarse_bins=None, stall=POLISH_STALL,
+                         threads=jobs, backend=HistogramBackend(bins), **options)
+    elif work < bins:
+        final = dataclasses.replace(final, models=[
+            OPTIMo(m.params, HistogramBackend(bins), m.window_s, m.summary, m.population)
+            for m in final.models])
     resp = _responsibilities(pictures, mixture)
     membership = pd.DataFrame(resp, index=pd.Index(users, name="user"),
                               columns=[f"archetype_{j}" for j in range(chosen)])
@@ -316,7 +312,7 @@ def fit_archetypes(train: Mapping, k: int | str = "bic", max_k: int = 3, restart
                "history": history, "window_s": window_s, "bins": bins, "round_bins": work,
                "size": size, "spread": spread, "prior_sd": dict(prior_sd or {}),
                "noise_fitted": [n for n, f in zip(("sigma_t", "sigma_f"), fit_noise) if f],
-               "w_tr_fitted": fit_reversion, "w_ti_fitted": fit_advice,
+               "w_tr_fitted": setup.fit_reversion, "w_ti_fitted": setup.fit_advice,
                "seconds": time.perf_counter() - began}
     opts = {"base": base, "work": work, "bins": bins, "stall": stall, "fit": options}
     return ArchetypeFit(mixture, dict(zip(users, final.models)), membership, pooled, summary,
@@ -346,7 +342,7 @@ def _responsibilities(pictures, mixture: Mixture) -> np.ndarray:
 
 def _mixture_em(pictures, k: int, hyper: Population, free: np.ndarray,
                 rng: np.random.Generator, start: Mixture | None = None,
-                iterations: int = 300, tol: float = 1e-7) -> tuple[Mixture, float]:
+                iterations: int = 200, tol: float = 1e-7) -> tuple[Mixture, float]:
     """EM over users for a mixture of k diagonal Gaussians on the pictures; the best of a few
     k-means++ starts (or ``start``). Returns the mixture and its marginal log-likelihood."""
     if start is not None:

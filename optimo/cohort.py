@@ -51,7 +51,16 @@ import pandas as pd
 
 from .beliefs import ImpossibleEvidenceError
 from .evidence import Evidence
-from .fitting import POLISH_STALL, fit, resolve_advice, resolve_population, resolve_reversion
+from .fitting import (
+    POLISH_STALL,
+    REFINE_BINS,
+    fit,
+    fit_pooled,
+    resolve_advice,
+    resolve_population,
+    resolve_reversion,
+)
+from .histogram import HistogramBackend
 from .many import ManyObjective, fit_many, template_objective
 from .model import OPTIMo
 from .params import PERSONAL
@@ -62,8 +71,6 @@ log = logging.getLogger(__name__)
 _SIZE = len(PERSONAL)
 #: Spreads (multiples of the hyperprior's) among which ``spread="cv"`` chooses.
 SPREADS = (0.1, 0.25, 0.5, 1.0)
-#: Resolution of the pooled fits' refinement before their polish at full resolution.
-REFINE_BINS = 100
 #: The spread (a multiple of the hyperprior's) from which ``spread="eb"`` starts its rounds.
 EB_START = 0.25
 #: The coordinates after Θ's, in the order of :data:`~optimo.population.NAMES`.
@@ -122,6 +129,47 @@ class _Picture:
     loglik: float
 
 
+@dataclass(frozen=True, eq=False)
+class Setup:
+    """A cohort fit's resolved options, shared with :mod:`optimo.archetypes` and
+    :mod:`optimo.candidates`: the hyperprior, the base population (the hyperprior with the
+    fixed w_tr and w_ti the users share), the options every user's fit takes, the rounds'
+    resolution ``work`` and the coordinates (:class:`optimo.fitting.Objective`) at it."""
+
+    hyper: Population
+    base: Population
+    options: dict
+    work: int
+    template: object
+    window_s: float
+    fit_noise: tuple
+    fit_reversion: bool
+    fit_advice: bool
+    fixed: tuple               # sigma_t, sigma_f, w_tr, w_ti as fixed or as starting values
+
+    @classmethod
+    def of(cls, seqs, population, window_s, sigma_t, sigma_f, w_tr, w_ti, prior, prior_sd,
+           bins, coarse_bins) -> Setup:
+        fit_noise = (sigma_t == "fit", sigma_f == "fit")
+        hyper, window_s, start_t, start_f = resolve_population(population, window_s, sigma_t,
+                                                               sigma_f)
+        fit_reversion, start_r = resolve_reversion(w_tr, hyper)
+        fit_advice, start_a = resolve_advice(w_ti, hyper)
+        options = dict(window_s=window_s, sigma_t="fit" if fit_noise[0] else start_t,
+                       sigma_f="fit" if fit_noise[1] else start_f, prior=prior,
+                       w_tr="fit" if fit_reversion else start_r,
+                       w_ti="fit" if fit_advice else start_a, prior_sd=dict(prior_sd or {}))
+        # the users' populations carry a fixed reversion rate and intervention change
+        base = hyper
+        if (hyper.w_tr, hyper.w_ti) != (start_r, start_a):
+            base = dataclasses.replace(hyper, w_tr=start_r, w_ti=start_a)
+        work = coarse_bins if coarse_bins is not None and coarse_bins < bins else bins
+        template, _, _ = template_objective(seqs[:1], base, **_template_options(options),
+                                            bins=work)
+        return cls(hyper, base, options, work, template, window_s, fit_noise, fit_reversion,
+                   fit_advice, (start_t, start_f, start_r, start_a))
+
+
 def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: int = 1, *,
                population: Population | str = "default", window_s: float | None = None,
                sigma_t: float | str | None = None, sigma_f: float | str | None = None,
@@ -130,7 +178,7 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
                pooled: bool = True, prior=None, progress: bool = False,
                w_tr: float | str | None = None, w_ti: float | str | None = None,
                prior_sd: dict[str, float] | None = None, alone: bool = True,
-               spread: str | float = "cv",
+               spread: str | float = "cv", centre: OPTIMo | None = None,
                stall: tuple[int, float] | None = (10, 1e-4)) -> CohortFit:
     """Learn a population from a cohort and personalise every user under it (empirical Bayes).
 
@@ -183,6 +231,9 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
         the users fitted under it forecast the reports of their last training session from
         the sessions before (forward chaining; never the test sessions); ``"eb"`` learns the
         spread of every parameter by empirical Bayes (module docstring); a number fixes it.
+    centre : OPTIMo, optional
+        The pooled fit of these users with these options (:func:`optimo.fit_pooled`), when
+        already made (a comparison shares it between variants).
     stall : (int, float) or None
         Early stopping of the users' climbs (:func:`optimo.fitting._ascend_steps`).
 
@@ -199,32 +250,25 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
         raise ValueError(f"jobs must be a positive integer, got {jobs!r}")
     if isinstance(max_rounds, bool) or not isinstance(max_rounds, int) or max_rounds < 1:
         raise ValueError(f"max_rounds must be a positive integer, got {max_rounds!r}")
-    fit_noise = (sigma_t == "fit", sigma_f == "fit")
-    hyper, window_s, start_t, start_f = resolve_population(population, window_s, sigma_t,
-                                                           sigma_f)
-    fit_reversion, start_r = resolve_reversion(w_tr, hyper)
-    fit_advice, start_a = resolve_advice(w_ti, hyper)
     began = time.perf_counter()
     users = list(train)
     seqs = [train[u] for u in users]
-    options = dict(window_s=window_s, sigma_t="fit" if fit_noise[0] else start_t,
-                   sigma_f="fit" if fit_noise[1] else start_f, prior=prior,
-                   w_tr="fit" if fit_reversion else start_r,
-                   w_ti="fit" if fit_advice else start_a, prior_sd=dict(prior_sd or {}))
-    # the rounds' populations carry a fixed reversion rate and intervention change
-    base = hyper
-    if (hyper.w_tr, hyper.w_ti) != (start_r, start_a):
-        base = dataclasses.replace(hyper, w_tr=start_r, w_ti=start_a)
-    work = coarse_bins if coarse_bins is not None and coarse_bins < bins else bins
+    setup = Setup.of(seqs, population, window_s, sigma_t, sigma_f, w_tr, w_ti, prior,
+                     prior_sd, bins, coarse_bins)
+    hyper, base, options, work = setup.hyper, setup.base, setup.options, setup.work
+    window_s, fit_noise = setup.window_s, setup.fit_noise
+    fit_reversion, fit_advice = setup.fit_reversion, setup.fit_advice
+    start_t, start_f, start_r, start_a = setup.fixed
     from threadpoolctl import threadpool_limits
 
     # 1. one Θ for everyone: where the rounds start (on one BLAS thread, as every fit here, so
     # that the result does not depend on jobs)
     with threadpool_limits(limits=1):
-        pooled_model = _pooled(seqs, restarts, seed, hyper, bins, coarse_bins, options, jobs,
-                               stall)
+        pooled_model = centre if centre is not None else fit_pooled(
+            seqs, restarts, seed, population=hyper, bins=bins, coarse_bins=coarse_bins,
+            threads=jobs, **options)
     pooled_seconds = time.perf_counter() - began
-    template, _, _ = template_objective(seqs[:1], base, **_template_options(options), bins=work)
+    template = setup.template
     size = template.size
     free = template.free
     u_pool = template.point(pooled_model.params)
@@ -250,7 +294,7 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
     else:
         if spread == "cv":
             scale, choice = _choose_spread(train, users, restarts, seed, hyper, coarse_bins,
-                                           bins, **tools)
+                                           bins, pooled=pooled_model, **tools)
         elif (isinstance(spread, (int, float)) and not isinstance(spread, bool)
               and math.isfinite(spread) and spread > 0):
             scale = float(spread)
@@ -276,11 +320,13 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
         "rounds": rounds, "converged": converged,
         "history": history, "w_tr_fitted": fit_reversion, "w_ti_fitted": fit_advice,
     }, w_tr, w_ti)
-    # 3. every user's model: one climb at full resolution under the learned population
+    # 3. every user's model: one short climb under the learned population at REFINE_BINS (the
+    # model predicts at ``bins``)
     final = fit_many(seqs, priors=[pop] * len(seqs),
                      starts=[[template.point(m.params)] for m in fits.models],
-                     population=base, bins=bins, coarse_bins=None, stall=stall, threads=jobs,
-                     **options)
+                     population=base, bins=max(work, min(REFINE_BINS, bins)), coarse_bins=None,
+                     stall=POLISH_STALL if work < bins else stall, threads=jobs,
+                     backend=HistogramBackend(bins), **options)
     user_models = dict(zip(users, final.models))
     summary = {
         "users": len(users),
@@ -303,24 +349,6 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
     if scale is None and not summary["converged"]:
         log.warning("the cohort fit stopped after %d rounds without meeting tol=%g", rounds, tol)
     return CohortFit(pop, user_models, pooled_model if pooled else None, summary, alone_models)
-
-
-def _pooled(seqs, restarts, seed, hyper, bins, coarse_bins, options, jobs, stall) -> OPTIMo:
-    """One Θ for all users: the MAP under the hyperprior (restarts), refined by maximum
-    likelihood from there (the hyperprior is a prior for one user's Θ on the window's scale;
-    the pooled likelihood holds every user's data, and where windows are trials of a
-    turn-based study that scale is wrong too). What the fit keeps fixed stays fixed."""
-    mid = min(REFINE_BINS, bins)
-    start = fit(seqs, restarts=restarts, seed=seed, population=hyper, bins=bins,
-                coarse_bins=coarse_bins, refine_bins=mid, threads=jobs, **options)
-    fixed = {n: getattr(start.params, n) for n in _EXTRA if options.get(n) != "fit"}
-    ml = fit(seqs, restarts=0, population=None, init=[start.params], bins=mid,
-             coarse_bins=None, threads=jobs, **{**options, **fixed})
-    if mid < bins:           # the optimum moves little between resolutions: a short polish
-        ml = fit(seqs, restarts=0, population=None, init=[ml.params], bins=bins,
-                 coarse_bins=None, threads=jobs, stall=POLISH_STALL, **{**options, **fixed})
-    return OPTIMo(ml.params, ml.backend, ml.window_s, {**ml.summary, "map": start.summary},
-                  hyper)
 
 
 def _rounds(pop, hyper, max_rounds, tol, progress, *, seqs, template, base, options, work,
@@ -363,60 +391,121 @@ def _rounds(pop, hyper, max_rounds, tol, progress, *, seqs, template, base, opti
 
 
 def _choose_spread(train, users, restarts, seed, hyper, coarse_bins, bins, *, seqs, template,
-                   base, options, work, stall, jobs) -> tuple[float, dict]:
-    """The spread of :data:`SPREADS` whose users forecast their last training session best.
+                   base, options, work, stall, jobs, pooled=None) -> tuple[float, dict]:
+    """The spread of :data:`SPREADS` whose users forecast their last training session best
+    (:func:`inner_errors`, :func:`spread_by_rule`); :data:`EB_START` when fewer than three
+    users can be scored."""
+    scores = inner_errors(train, users, pooled, template=template, base=base, options=options,
+                          work=work, stall=stall, jobs=jobs)
+    if scores is None:
+        return EB_START, {"fold": "none", "reason": "fewer than 3 users with a later session "
+                                                    "to forecast"}
+    return spread_by_rule(scores)
 
-    Forward chaining: the pooled centre and every user are fitted to the sessions before
-    each user's last training session, and the squared error of the predictive mean of that
-    session's reports is summed over users. Users with one session only help fit the centre.
-    With fewer than three users to score, :data:`EB_START` is taken."""
+
+def spread_by_rule(scores: dict) -> tuple[float, dict]:
+    """The spread by the one-standard-error rule from :func:`inner_errors`' scores: the spread
+    with the least total error wins, unless a narrower one is within one standard error of it
+    (of the per-user differences). The differences between spreads are small against the noise
+    of a few reports per user, and the narrower population is the one that cannot be far worse
+    than the pooled fit."""
+    errors, reports = scores["errors"], scores["reports"]
+    spreads = sorted(k for k in errors if k > 0)
+    total = {k: float(v.sum()) for k, v in errors.items()}
+    best = min(spreads, key=lambda x: (total[x], x))
+    chosen = best
+    for scale in spreads:            # narrowest first
+        diff = errors[scale] - errors[best]
+        se = float(np.std(diff, ddof=1) * math.sqrt(diff.size)) if diff.size > 1 else 0.0
+        if total[scale] <= total[best] + se:
+            chosen = scale
+            break
+    return chosen, {"fold": "last training session", "users": len(errors[0.0]),
+                    "reports": reports,
+                    "rmse": {str(k): math.sqrt(v / reports) if math.isfinite(v) else None
+                             for k, v in total.items()},
+                    "best": best, "chosen": chosen, "rule": "one standard error"}
+
+
+#: How the inner fold splits a user's training sessions: "half" fits the first ceil(S / 2) and
+#: forecasts the rest (as the comparison fits its first sessions and forecasts the rest);
+#: "last" fits all but the last and forecasts that one.
+INNER_FOLD = "half"
+
+
+def inner_split(train: Mapping, users, fold: str | None = None) -> tuple[list, list, list]:
+    """The inner fold of forward chaining (:data:`INNER_FOLD`): each user's earlier sessions
+    (``inner``), the later ones (``held``, None for a user with one session) and the users
+    that can be scored (a later session with a report)."""
+    fold = INNER_FOLD if fold is None else fold
+    if fold not in ("half", "last"):
+        raise ValueError(f"fold must be 'half' or 'last', got {fold!r}")
     inner, held = [], []
     for u in users:
         ev = train[u]
-        if len(ev.session_ids) >= 2:
-            inner.append(ev.sessions(0, -1))
-            held.append(ev.sessions(-1))
+        n = len(ev.session_ids)
+        if n >= 2:
+            cut = n - 1 if fold == "last" else (n + 1) // 2
+            inner.append(ev.sessions(0, cut))
+            held.append(ev.sessions(cut))
         else:
             inner.append(ev)
             held.append(None)
     scored = [n for n, h in enumerate(held) if h is not None and np.isfinite(h.f).any()]
+    return inner, held, scored
+
+
+def inner_errors(train, users, pooled, *, template, base, options, work, stall, jobs,
+                 spreads=SPREADS) -> dict | None:
+    """Per-user squared errors of the forecasts of each user's last training session, by the
+    pooled fit (key 0.0) and by users fitted under populations of each spread (keys
+    ``spreads``), everything fitted to the sessions before (:func:`inner_split`).
+
+    The inner pooled fit climbs (maximum likelihood, at the rounds' resolution) from
+    ``pooled``, the fit to every training session: its hill is found with the held-out
+    session in view, but it climbs to the inner sessions' own optimum. None when fewer than
+    three users can be scored."""
+    inner, held, scored = inner_split(train, users)
     if len(scored) < 3:
-        return EB_START, {"fold": "none", "reason": f"{len(scored)} users with a later "
-                                                    f"session to forecast"}
-    pooled = _pooled(inner, restarts, seed, hyper, bins, coarse_bins, options, jobs, stall)
-    u_pool = template.point(pooled.params)
+        return None
+    fixed = {n: getattr(pooled.params, n) for n in _EXTRA if options.get(n) != "fit"}
+    inner_pooled = fit(inner, restarts=0, population=None, init=[pooled.params], bins=work,
+                       coarse_bins=None, threads=jobs, stall=stall, **{**options, **fixed})
+    u_pool = template.point(inner_pooled.params)
     mean = base.mean.copy()
     mean[:template.size] = np.where(template.free, u_pool, base.mean[:template.size])
-    errors = {0.0: _forecast_sse([pooled] * len(inner), inner, held, scored)}
-    for scale in SPREADS:
-        pop = Population(mean, base.sd * scale, base.window_s, base.sigma_t, base.sigma_f,
-                         len(users), "cohort", {}, base.w_tr, base.w_ti)
-        fits = fit_many(inner, priors=[pop] * len(inner), starts=[[u_pool] for _ in inner],
-                        population=base, bins=work, coarse_bins=None, stall=stall,
-                        threads=jobs, **options)
-        errors[scale] = _forecast_sse(fits.models, inner, held, scored)
+    errors = {0.0: _forecast_errors([inner_pooled] * len(inner), inner, held, scored)}
+    pops = [Population(mean, base.sd * scale, base.window_s, base.sigma_t, base.sigma_f,
+                       len(users), "cohort", {}, base.w_tr, base.w_ti) for scale in spreads]
+    # every spread's users in one batch
+    fits = fit_many(inner * len(pops), priors=[p for p in pops for _ in inner],
+                    starts=[[u_pool]] * (len(inner) * len(pops)), population=base, bins=work,
+                    coarse_bins=None, stall=stall, threads=jobs, **options)
+    for n, scale in enumerate(spreads):
+        models = fits.models[n * len(inner):(n + 1) * len(inner)]
+        errors[scale] = _forecast_errors(models, inner, held, scored)
     reports = sum(int(np.count_nonzero(np.isfinite(held[n].f))) for n in scored)
-    best = min(SPREADS, key=lambda x: (errors[x], x))
-    return best, {"fold": "last training session", "users": len(scored), "reports": reports,
-                  "rmse": {str(k): math.sqrt(v / reports) for k, v in errors.items()},
-                  "chosen": best}
+    return {"errors": errors, "reports": reports, "inner_pooled": inner_pooled,
+            "inner": inner, "held": held, "scored": scored}
 
 
-def _forecast_sse(models, inner, held, scored) -> float:
-    """Summed squared error of the predictive mean of the held-out reports, each user's
-    forecast made from their filtered belief at the end of their inner sessions."""
-    total = 0.0
-    for n in scored:
-        model, ev = models[n], held[n]
+def _forecast_errors(models, inner, held, scored) -> np.ndarray:
+    """Per scored user, the summed squared error of the predictive mean of their held-out
+    reports, forecast from their filtered belief at the end of their inner sessions (inf
+    where the model calls the evidence impossible)."""
+    out = np.empty(len(scored))
+    for n, u in enumerate(scored):
+        model, ev = models[u], held[u]
         try:
-            last = model.filter(inner[n]).last
+            last = model.filter(inner[u]).last
             pred = model.predict(ev, "f", prior=last)
         except ImpossibleEvidenceError:
-            return math.inf
+            out[n] = math.inf
+            continue
         seen = np.isfinite(ev.f)
         mean = pred.probs[seen] @ pred.outcomes
-        total += float(np.sum((mean - ev.f[seen]) ** 2))
-    return total
+        out[n] = float(np.sum((mean - ev.f[seen]) ** 2))
+    return out
 
 
 def _template_options(options: dict) -> dict:

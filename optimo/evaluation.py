@@ -61,9 +61,9 @@ class Evaluation:
     n_i: int
     n_c: int
     n_f: int
-    pred_i: Prediction
-    pred_c: Prediction
-    pred_f: Prediction
+    pred_i: Prediction | None
+    pred_c: Prediction | None
+    pred_f: Prediction | None
     impossible: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
@@ -124,7 +124,8 @@ def _log_loss(p_obs: np.ndarray, steps: np.ndarray, dropped: list) -> float:
     return float(-np.mean(np.log(p_obs))) + 0.0     # + 0.0: a perfect score prints as 0, not -0
 
 
-def evaluate(model, train_ev: Evidence, test_ev: Evidence) -> Evaluation:
+def evaluate(model, train_ev: Evidence, test_ev: Evidence,
+             targets: str = "all") -> Evaluation:
     """Score ``model`` on ``test_ev`` after filtering ``train_ev`` (§5.3.1).
 
     Parameters
@@ -133,13 +134,21 @@ def evaluate(model, train_ev: Evidence, test_ev: Evidence) -> Evaluation:
         A (usually personalised) model: anything with ``filter`` and ``predict``.
     train_ev, test_ev : Evidence
         Training and test steps; the test predictions start from the last training belief.
+    targets : {"all", "observed"}
+        ``"observed"`` predicts only the targets ``test_ev`` observes somewhere (the others'
+        predictions and scores are None): a log without critiques is not asked to forecast
+        them, which saves a pass per model.
     """
+    if targets not in ("all", "observed"):
+        raise ValueError(f"targets must be 'all' or 'observed', got {targets!r}")
     impossible: dict[str, list] = {"train": [], "i": [], "c": [], "f": []}
     prior = _tolerant(model.filter, train_ev, impossible["train"]).last
+    wanted = [t for t in ("i", "c", "f")
+              if targets == "all" or np.isfinite(getattr(test_ev, t)).any()]
     preds = {t: _tolerant(lambda ev, t=t: model.predict(ev, t, prior=prior), test_ev,
                           impossible[t], keep=t)
-             for t in ("i", "c", "f")}
-    pred_i, pred_c, pred_f = preds["i"], preds["c"], preds["f"]
+             for t in wanted}
+    pred_i, pred_c, pred_f = preds.get("i"), preds.get("c"), preds.get("f")
 
     seen_i = ~np.isnan(test_ev.i)
     i = test_ev.i[seen_i]

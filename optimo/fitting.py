@@ -55,8 +55,14 @@ from .population import (
 log = logging.getLogger(__name__)
 
 #: Early stopping of the climb that polishes a fit at full resolution after ``refine_bins``:
-#: it stops once five evaluations have added less than 0.001 nats.
+#: it stops once five iterations have added less than 0.001 nats.
 POLISH_STALL = (5, 1e-3)
+#: The resolution at which many users' fits are polished (:func:`optimo.fit_cohort`,
+#: :func:`optimo.fit_archetypes`): their models then predict at full resolution. On the VR data
+#: ("adv" family, 100 users) the users' test rmse_f was the same to five decimals (0.06321)
+#: whether they were polished at 100 or 300 bins or not at all after 60, and the polish at
+#: 300 bins took 6.5 s against 0.9 s at 100.
+REFINE_BINS = 100
 
 
 @dataclass(frozen=True)
@@ -553,6 +559,38 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
                   None if method == "hard" else pop)
 
 
+def fit_pooled(seqs: Sequence[Evidence], restarts: int = 10, seed: int | None = 0, *,
+               population: Population | str = "default", ml: bool = True, bins: int = 300,
+               coarse_bins: int | None = 60, refine_bins: int | None = REFINE_BINS,
+               threads: int = 1, **options) -> OPTIMo:
+    """One Θ for many users' sequences: the MAP under ``population`` (restarts, as
+    :func:`fit`), then refined by maximum likelihood from there (``ml``).
+
+    The population is a prior for *one* user's Θ on the window's scale; the pooled likelihood
+    holds every user's data, and where windows are the trials of a turn-based study that scale
+    is wrong too (on the VR data the refinement took the test rmse_f of the "adv" family's
+    pooled fit from 0.081 to 0.064). What the MAP fit keeps fixed stays fixed. Both stages
+    climb at ``refine_bins`` and are polished at ``bins`` (:data:`POLISH_STALL`); the model's
+    summary keeps the MAP fit's under ``"map"``.
+    """
+    seqs = [seqs] if isinstance(seqs, Evidence) else list(seqs)
+    mid = bins if refine_bins is None else min(refine_bins, bins)
+    start = fit(seqs, restarts=restarts, seed=seed, population=population, bins=bins,
+                coarse_bins=coarse_bins, refine_bins=mid, threads=threads, **options)
+    if not ml:
+        return start
+    fixed = {n: getattr(start.params, n) for n in ("sigma_t", "sigma_f", "w_tr", "w_ti")
+             if options.get(n) != "fit"}
+    climbed = fit(seqs, restarts=0, population=None, init=[start.params], bins=mid,
+                  coarse_bins=None, threads=threads, **{**options, **fixed})
+    if mid < bins:           # the optimum moves little between resolutions: a short polish
+        climbed = fit(seqs, restarts=0, population=None, init=[climbed.params], bins=bins,
+                      coarse_bins=None, threads=threads, stall=POLISH_STALL,
+                      **{**options, **fixed})
+    return OPTIMo(climbed.params, climbed.backend, climbed.window_s,
+                  {**climbed.summary, "map": start.summary}, start.population)
+
+
 def resolve_population(population, window_s, sigma_t, sigma_f):
     """The population a fit uses and the window and noise scales that go with it.
 
@@ -781,5 +819,5 @@ def _ascend_steps(run: Climb, max_iter: int, bounds, patience: int = 40,
                  why == "stalled", tuple(history), why)
 
 
-__all__ = ["Climb", "Objective", "climb", "fit", "resolve_advice", "resolve_population",
-           "resolve_reversion"]
+__all__ = ["Climb", "Objective", "climb", "fit", "fit_pooled", "resolve_advice",
+           "resolve_population", "resolve_reversion"]

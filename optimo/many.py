@@ -223,7 +223,7 @@ def fit_many(train: Sequence[Evidence | Sequence[Evidence]], priors: Sequence | 
              sigma_t=None, sigma_f=None, w_tr=None, w_ti=None, prior_sd=None, prior=None,
              bins: int = 300, coarse_bins: int | None = 60, refine: int = 2,
              max_iter: int = 400, stall: tuple[int, float] | None = None,
-             backend=None, threads: int = 1) -> ManyFit:
+             backend=None, threads: int = 1, refine_bins: int | None = None) -> ManyFit:
     """Fit many users at once, each under their own prior (maximum a posteriori).
 
     Parameters
@@ -251,6 +251,9 @@ def fit_many(train: Sequence[Evidence | Sequence[Evidence]], priors: Sequence | 
         Backend of the returned models (``HistogramBackend(bins)`` by default).
     threads : int
         Threads of the engine (the results do not depend on it).
+    refine_bins : int, optional
+        The refinement after the coarse stage climbs at this resolution instead of ``bins``
+        (the models still predict at ``bins``; see :data:`optimo.fitting.REFINE_BINS`).
 
     Returns
     -------
@@ -313,7 +316,8 @@ def fit_many(train: Sequence[Evidence | Sequence[Evidence]], priors: Sequence | 
             for r in picked or mine[:1]:
                 chosen.append(Climb(r.u, -math.inf, -math.inf, r.iterations, False))
                 cgids.append(g)
-        objective = objective.with_bins(bins)
+        top = bins if refine_bins is None else min(refine_bins, bins)
+        objective = objective.with_bins(top)
         cgids = np.array(cgids, dtype=np.int64)
         final = climb_many(objective, chosen, cgids, max_iter, abandon=True,
                            late=(40, 5.0), stall=stall)

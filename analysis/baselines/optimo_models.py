@@ -68,7 +68,6 @@ from a uniform belief, and the test forecasts from the last training belief.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -76,18 +75,19 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from .base import GRID, Forecast, UserSplit
+from optimo.auto import FAMILIES as _FAMILIES
+
+from .base import GRID, Forecast, NotApplicable, UserSplit
 
 #: Window length of the fine variant, seconds (thesis §5.3).
 FINE_WINDOW_S = 3.0
-MODES = ("cohort", "alone", "pooled")
+MODES = ("cohort", "alone", "pooled", "archetypes")
 #: Families of fit options by name suffix: "" the thesis's model and noise scales (σ_t = 0.005
 #: per 3 s, σ_f = 0.1); "rev" beyond the thesis, with mean reversion (``w_tr``) and both noise
 #: scales fitted with Θ; "adv" that and the intervention as a cause of trust instead of a
-#: symptom (module docstring): ``w_ti`` fitted and ``w_it`` held at 0.
-FAMILIES = {"": {}, "rev": {"sigma_t": "fit", "sigma_f": "fit", "w_tr": "fit"},
-            "adv": {"sigma_t": "fit", "sigma_f": "fit", "w_tr": "fit", "w_ti": "fit",
-                    "prior_sd": {"w_it": 1e-3}}}
+#: symptom (module docstring): ``w_ti`` fitted and ``w_it`` held at 0
+#: (:data:`optimo.auto.FAMILIES`, whose "thesis" is the empty suffix here).
+FAMILIES = {"" if name == "thesis" else name: options for name, options in _FAMILIES.items()}
 
 
 def session_window(splits: Sequence[UserSplit]) -> float:
@@ -100,18 +100,23 @@ def session_window(splits: Sequence[UserSplit]) -> float:
 
 
 class OPTIMoFits:
-    """One :func:`optimo.fit_cohort` run shared by the variants that differ only in mode.
+    """The fits of one window and family, shared by the variants that differ only in mode.
+
+    The pooled Θ (:func:`optimo.fit_pooled`) is fitted once and is the centre of the cohort and
+    archetype fits; the users alone are fitted together (:func:`optimo.many.fit_many`).
 
     Parameters
     ----------
     window : "fine", "coarse" or float
         The window length (see the module docstring).
     restarts, seed, jobs :
-        As in :func:`optimo.fit_cohort`.
+        As in :func:`optimo.fit_cohort` (``jobs``: threads of the likelihood engine; the
+        results do not depend on it).
     pooled_ml : bool
         Refine the pooled Θ by maximum likelihood from its MAP value (module docstring).
     **options
-        Further options of :func:`optimo.fit_cohort` (``sigma_t``, ``sigma_f``, ``bins``, ...).
+        Further fit options (``sigma_t``, ``sigma_f``, ``w_tr``, ``w_ti``, ``prior_sd``,
+        ``bins``...).
     """
 
     def __init__(self, window: str | float = "fine", restarts: int = 10, seed: int | None = 0,
@@ -133,12 +138,29 @@ class OPTIMoFits:
         return self.window if isinstance(self.window, str) else f"W{self.window:g}"
 
     def fit(self, splits: Sequence[UserSplit]):
-        """The cohort fit on ``splits`` (computed once per list of splits)."""
+        """The fits on ``splits`` (made once per list of splits; :class:`optimo.candidates.
+        Candidates`): ``pooled``, ``alone``, ``models`` (the cohort's) and ``archetypes``, each
+        as the modes need."""
+        c = self.candidates(splits)
+        self.result = _Fits(c.alone() if "alone" in self.modes else {}, c.pooled(),
+                            dict(c.cohort().models) if "cohort" in self.modes else {},
+                            c.archetypes() if "archetypes" in self.modes else None)
+        return self.result
+
+    def adopt(self, splits: Sequence[UserSplit], candidates) -> None:
+        """Take ``candidates`` made elsewhere (a worker process) for ``splits``."""
+        self.candidates(splits)
+        candidates.jobs = self.jobs
+        self._candidates = candidates
+
+    def candidates(self, splits: Sequence[UserSplit]):
+        """The :class:`optimo.candidates.Candidates` of ``splits`` (made once per list)."""
         import optimo
+        from optimo.candidates import Candidates
 
         if self._fitted_on is not None and len(self._fitted_on) == len(splits) and all(
                 a is b for a, b in zip(self._fitted_on, splits)):
-            return self.result
+            return self._candidates
         if self.window == "fine":
             w = FINE_WINDOW_S
         elif self.window == "coarse":
@@ -146,69 +168,22 @@ class OPTIMoFits:
         else:
             w = float(self.window)
         train = {s.user: optimo.windows(s.train, w) for s in splits}
-        options = dict(self.options)
-        if "cohort" in self.modes:
-            self.result = optimo.fit_cohort(train, restarts=self.restarts, seed=self.seed,
-                                            jobs=self.jobs, window_s=w,
-                                            pooled="pooled" in self.modes,
-                                            progress=self.progress, **options)
-        else:
-            self.result = _without_cohort(train, self.modes, self.restarts, self.seed,
-                                          self.jobs, w, options)
-        if self.pooled_ml and self.result.pooled is not None:
-            start = self.result.pooled.params
-            # what the MAP fit held fixed stays fixed, at the values it held
-            fixed = {n: getattr(start, n) for n in ("sigma_t", "sigma_f", "w_tr", "w_ti")
-                     if options.get(n) != "fit"}
-            ml = optimo.fit(list(train.values()), restarts=0, seed=self.seed, population=None,
-                            init=[start], window_s=w, coarse_bins=None,
-                            **{**options, **fixed})
-            self.result = dataclasses.replace(self.result, pooled=ml)
-        self.window_s, self._fitted_on = w, list(splits)
-        return self.result
+        self._candidates = Candidates(train, self.restarts, self.seed, self.jobs, window_s=w,
+                                      pooled_ml=self.pooled_ml, progress=self.progress,
+                                      **self.options)
+        self.window_s, self._fitted_on, self.result = w, list(splits), None
+        return self._candidates
 
 
 @dataclass(frozen=True)
 class _Fits:
-    """The users alone and the pooled Θ, fitted as :func:`optimo.fit_cohort`'s first round and
-    pooled fit would be, without the rounds of a cohort."""
+    """What :class:`OPTIMoFits` made: the users alone, the pooled Θ, the cohort's users and
+    the archetype fit (each empty or None where no variant needed it)."""
 
     alone: dict
     pooled: object
-
-
-def _fit_alone(ev, seed, window_s, options):
-    from threadpoolctl import threadpool_limits
-
-    import optimo
-
-    # one BLAS thread wherever it runs, as optimo.cohort's users: equal fits for any jobs
-    with threadpool_limits(limits=1):
-        return optimo.fit(ev, seed=seed, window_s=window_s, **options)
-
-
-def _without_cohort(train: dict, modes: set, restarts: int, seed, jobs: int, window_s: float,
-                    options: dict) -> _Fits:
-    import optimo
-
-    alone = {}
-    if "alone" in modes:
-        # the seeds fit_cohort gives its users, so "alone" is the same with or without a cohort
-        seeds = np.random.SeedSequence(seed).spawn(len(train))
-        tasks = [(ev, np.random.default_rng(s), window_s, {"restarts": restarts, **options})
-                 for ev, s in zip(train.values(), seeds)]
-        if jobs > 1:
-            from joblib import Parallel, delayed
-
-            out = Parallel(n_jobs=jobs)(delayed(_fit_alone)(*t) for t in tasks)
-        else:
-            out = [_fit_alone(*t) for t in tasks]
-        alone = dict(zip(train, out))
-    pooled = None
-    if "pooled" in modes:
-        pooled = optimo.fit(list(train.values()), restarts=restarts, seed=seed,
-                            window_s=window_s, **options)
-    return _Fits(alone, pooled)
+    models: dict
+    archetypes: object = None
 
 
 class OPTIMoModel:
@@ -244,13 +219,7 @@ class OPTIMoModel:
         self._models: dict = {}
 
     def fit(self, splits: Sequence[UserSplit]) -> OPTIMoModel:
-        result = self.fits.fit(splits)
-        if self.mode == "cohort":
-            self._models = dict(result.models)
-        elif self.mode == "alone":
-            self._models = dict(result.alone)
-        else:
-            self._models = {s.user: result.pooled for s in splits}
+        self._models = self.fits.candidates(splits).models(self.mode)
         return self
 
     def model(self, user):
@@ -259,13 +228,16 @@ class OPTIMoModel:
             raise KeyError(f"{self.name} was not fitted to user {user!r}")
         return self._models[user]
 
+    def _window_s(self) -> float:
+        return self.fits.window_s
+
     def predict(self, split: UserSplit) -> Forecast:
         import optimo
 
-        w = self.fits.window_s
+        w = self._window_s()
         train_ev = optimo.windows(split.train, w)
         test_ev = optimo.windows(split.test, w)
-        scores = optimo.evaluate(self.model(split.user), train_ev, test_ev)
+        scores = optimo.evaluate(self.model(split.user), train_ev, test_ev, targets="observed")
         index = report_windows(split.test, test_ev, w)
         probs = scores.pred_f.probs[index]
         if not np.allclose(scores.pred_f.outcomes, GRID):
@@ -279,6 +251,66 @@ class OPTIMoModel:
             point = scores.pred_f.mle[index]
             extra["rmse_f_mean"] = scores.rmse_f_mean
         return Forecast(point=point, probs=probs, scores=extra)
+
+
+class OPTIMoAuto(OPTIMoModel):
+    """OPTIMo whose transition family and way of sharing are chosen per data set by forward
+    chaining inside the training sessions (:mod:`optimo.auto`): each candidate forecasts every
+    user's last training session from the sessions before it, and the least squared error wins.
+
+    Parameters
+    ----------
+    fits : mapping
+        Family name (:data:`optimo.auto.FAMILIES`) -> the :class:`OPTIMoFits` of the fine
+        window with that family's options (shared with the other variants of a comparison).
+    modes : sequence
+        Ways of sharing to choose among (:data:`optimo.auto.MODES`).
+    name, point :
+        As in :class:`OPTIMoModel`.
+    """
+
+    def __init__(self, fits, modes=None, name: str = "OPTIMo_auto", point: str = "mean") -> None:
+        from optimo.auto import MODES as AUTO_MODES
+
+        if point not in ("mean", "mle"):
+            raise ValueError(f"point must be 'mean' or 'mle', got {point!r}")
+        self.family_fits = dict(fits)
+        if not self.family_fits:
+            raise ValueError("fits must name at least one family")
+        self.auto_modes = tuple(AUTO_MODES if modes is None else modes)
+        self.mode, self.point, self.name = "auto", point, name
+        self.choice: tuple | None = None
+        self.scores = None
+        self._models: dict = {}
+
+    def fit(self, splits: Sequence[UserSplit]) -> OPTIMoAuto:
+        from optimo.auto import choose, gather_errors
+
+        errors = gather_errors({f: fits.candidates(splits)
+                                for f, fits in self.family_fits.items()}, self.auto_modes)
+        if not errors:
+            raise NotApplicable(f"{self.name} needs users with two or more training sessions "
+                                f"and a report in the last one, to choose by")
+        self.choice, self.scores = choose(errors)
+        family, mode = self.choice
+        self._models = self.family_fits[family].candidates(splits).models(mode)
+        return self
+
+    def describe_choice(self) -> str:
+        """What was chosen and why, in one sentence computed from the inner-fold scores."""
+        from optimo.auto import choice_reason
+
+        if self.scores is None:
+            return f"{self.name} is not fitted"
+        return "chose the " + choice_reason(self.scores)
+
+    def predict(self, split: UserSplit) -> Forecast:
+        out = super().predict(split)
+        return Forecast(point=out.point, probs=out.probs,
+                        scores={**out.scores, "auto_choice": "/".join(self.choice)})
+
+    def _window_s(self) -> float:
+        return self.family_fits[self.choice[0]].window_s
 
 
 def report_windows(frames: pd.DataFrame, ev, window_s: float) -> np.ndarray:

@@ -96,11 +96,15 @@ def test_optimo_variants_forecast_what_optimo_predicts(cohort):
     pooled.fit(splits)
     train = {s.user: optimo.windows(s.train, 3.0) for s in splits}
     seqs = list(train.values())
-    direct_map = optimo.fit(seqs, restarts=2, seed=1, window_s=3.0, bins=60)
-    direct_ml = optimo.fit(seqs, restarts=0, seed=1, population=None, window_s=3.0,
-                           init=[direct_map.params], coarse_bins=None, bins=60)
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):          # as the comparison fits its pooled models
+        direct_ml = optimo.fit_pooled(seqs, 2, 1, window_s=3.0, bins=60)
+        direct_map = optimo.fit(seqs, restarts=2, seed=1, window_s=3.0, bins=60,
+                                refine_bins=100)
     np.testing.assert_allclose(pooled.model("u00").params.vector(),
                                direct_ml.params.vector(), rtol=0, atol=0)
+    assert direct_ml.summary["map"]["objective"] == direct_map.summary["objective"]
     # the climb can only raise the pooled likelihood it maximises
     def loglik(m):
         return sum(m.filter(e).loglik for e in seqs)
@@ -125,12 +129,16 @@ def test_optimo_variants_forecast_what_optimo_predicts(cohort):
         mle = OPTIMoModel("alone", fits=fits, point="mle").fit(splits).predict(s)
         np.testing.assert_allclose(mle.point, want.mle[seen], atol=0)
         assert 0 <= got.scores["acc_i"] <= 1
-    # the cohort's first round is the users alone: the same fits with or without a cohort
-    cohort_fit = optimo.fit_cohort(train, restarts=2, seed=1, max_rounds=1, pooled=False,
-                                   bins=60)
-    for s in splits:
-        np.testing.assert_array_equal(cohort_fit.alone[s.user].params.vector(),
+    # the users alone are the batched fits a cohort fit makes of them, with its seeds
+    cohort_fit = optimo.fit_cohort(train, restarts=2, seed=1, pooled=False, bins=60,
+                                   spread=0.5)
+    from optimo.many import fit_many
+
+    again = fit_many(seqs, restarts=2, seed=1, window_s=3.0, bins=60, refine_bins=100)
+    for n, s in enumerate(splits):
+        np.testing.assert_array_equal(again.models[n].params.vector(),
                                       alone.model(s.user).params.vector())
+        assert s.user in cohort_fit.alone
 
 
 class _Constant:
@@ -232,6 +240,11 @@ def test_the_adv_family_is_offered_in_every_mode():
     names = model_names()
     assert {"OPTIMo_fine_pooled_adv", "OPTIMo_coarse_alone_adv",
             "OPTIMo_fine_cohort_adv"} <= set(names)
-    assert [n for n in default_names() if n.endswith("_adv")] == ["OPTIMo_fine_pooled_adv"]
-    cohort, alone = default_models(names=["OPTIMo_fine_cohort_adv", "OPTIMo_fine_alone_adv"])
+    assert [n for n in default_names() if n.endswith("_adv")] == [
+        "OPTIMo_fine_pooled_adv", "OPTIMo_fine_cohort_adv", "OPTIMo_fine_archetypes_adv"]
+    cohort, alone, auto = default_models(names=["OPTIMo_fine_cohort_adv",
+                                                "OPTIMo_fine_alone_adv", "OPTIMo_auto"])
     assert cohort.fits is alone.fits and cohort.fits.options["w_ti"] == "fit"
+    # the automatic choice shares the fine window's fits of every family
+    assert auto.family_fits["adv"] is cohort.fits
+    assert set(auto.family_fits) == {"thesis", "rev", "adv"}
