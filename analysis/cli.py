@@ -40,10 +40,20 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
+class _Defaults(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows an option's default unless it is None or the help already says it."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if action.default is None or "default:" in text:
+            return text
+        return super()._get_help_string(action)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import commands  # noqa: F401  (registers the subcommands)
 
-    fmt = argparse.ArgumentDefaultsHelpFormatter
+    fmt = _Defaults
     parser = argparse.ArgumentParser(prog="trustseek", description=__doc__.splitlines()[0],
                                      formatter_class=fmt)
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")

@@ -452,6 +452,9 @@ def compare_models(data, models: Sequence[TrustModel | str] | None = None,
                          **score(observed, forecast), **forecast.scores})
         seconds[model.name] = time.perf_counter() - began
     scored = [n for n in names if n not in not_applicable]
+    if not scored:
+        raise ValueError("no model could be fitted to this data: " + "; ".join(
+            f"{name}: {why}" for name, why in not_applicable.items()))
     table = pd.DataFrame(rows, columns=None if rows else ["model", "user", *SCORES])
     return Comparison(table, forecasts, scored, not_applicable, skipped, seconds, alpha, notes)
 

@@ -40,6 +40,10 @@ def __getattr__(name):
         from .archetypes import fit_archetypes
 
         return fit_archetypes
+    if name == "fit_auto":
+        from .auto import fit_auto
+
+        return fit_auto
     if name == "ModelAverage":
         from .average import ModelAverage
 

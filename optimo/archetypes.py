@@ -270,10 +270,11 @@ def fit_archetypes(train: Mapping, k: int | str = "bic", max_k: int = 3, restart
     n_free = int(np.count_nonzero(free))
     candidates = range(1, max_k + 1) if k == "bic" else [k]
     scores, mixtures = {}, {}
+    single = _mixture_em(pictures, 1, centre, free, rng)[0]
     for kk in candidates:
         if kk > len(users):
             break
-        mixtures[kk], loglik = _mixture_em(pictures, kk, centre, free, rng)
+        mixtures[kk], loglik = _mixture_em(pictures, kk, centre, free, rng, single=single)
         p = kk * 2 * n_free + kk - 1
         scores[kk] = {"loglik": loglik, "bic": -2.0 * loglik + p * math.log(len(users)),
                       "parameters": p}
@@ -342,40 +343,57 @@ def _responsibilities(pictures, mixture: Mixture) -> np.ndarray:
 
 def _mixture_em(pictures, k: int, hyper: Population, free: np.ndarray,
                 rng: np.random.Generator, start: Mixture | None = None,
-                iterations: int = 200, tol: float = 1e-7) -> tuple[Mixture, float]:
-    """EM over users for a mixture of k diagonal Gaussians on the pictures; the best of a few
-    k-means++ starts (or ``start``). Returns the mixture and its marginal log-likelihood."""
+                iterations: int = 200, tol: float = 1e-7,
+                single: Mixture | None = None) -> tuple[Mixture, float]:
+    """EM over users for a mixture of k diagonal Gaussians on the pictures, from ``start`` or
+    the best of a few k-means starts (:func:`_initial`; ``single``, the fit with one
+    component, sets the scale the users are clustered on). Returns the mixture and its
+    marginal log-likelihood."""
     if start is not None:
         return _em(pictures, start, hyper, free, iterations, tol)
+    if k == 1:
+        return _em(pictures, Mixture((hyper,), np.ones(1)), hyper, free, iterations, tol)
+    if single is None:
+        single = _mixture_em(pictures, 1, hyper, free, rng, iterations=iterations, tol=tol)[0]
     best = None
-    tries = 1 if k == 1 else 3
-    for _ in range(tries):
-        init = _initial(pictures, k, hyper, free, rng)
+    for _ in range(5):
+        init = _initial(pictures, k, single.components[0], free, rng)
         out = _em(pictures, init, hyper, free, iterations, tol)
         if best is None or out[1] > best[1]:
             best = out
     return best
 
 
-def _initial(pictures, k: int, hyper: Population, free: np.ndarray,
+def _initial(pictures, k: int, one: Population, free: np.ndarray,
              rng: np.random.Generator) -> Mixture:
-    """Components at k-means++ seeds of the users' optima (standardised by the hyperprior's
-    spread on the free coordinates), each as wide as the hyperprior."""
+    """k components at the k-means centres (k-means++ seeds, then Lloyd's iterations) of the
+    users' posterior means under the one-component population ``one``, standardised by its
+    spread (so that a parameter the users differ in counts, and one they agree on does not),
+    each as wide as ``one``."""
     size = pictures[0].u.size
-    u = np.stack([p.u for p in pictures])
-    scale = hyper.sd[:size]
-    z = np.where(free, (u - hyper.mean[:size]) / scale, 0.0)
-    seeds = [int(rng.integers(len(u)))]
+    mu, tau = one.mean[:size], one.sd[:size]
+    prec = 1.0 / tau**2
+    m = np.stack([_inverse(p.curv + np.diag(prec), prec.min()) @ (p.curv @ p.u + p.grad
+                                                                  + prec * mu)
+                  for p in pictures])
+    z = np.where(free, (m - mu) / tau, 0.0)
+    seeds = [int(rng.integers(len(z)))]
     for _ in range(1, k):
         d2 = np.min([np.sum((z - z[s]) ** 2, axis=1) for s in seeds], axis=0)
         total = d2.sum()
-        seeds.append(int(rng.choice(len(u), p=d2 / total)) if total > 0
-                     else int(rng.integers(len(u))))
+        seeds.append(int(rng.choice(len(z), p=d2 / total)) if total > 0
+                     else int(rng.integers(len(z))))
+    centres = z[seeds].copy()
+    for _ in range(20):
+        label = np.argmin(((z[:, None, :] - centres[None]) ** 2).sum(axis=2), axis=1)
+        for c in range(k):
+            if np.any(label == c):
+                centres[c] = z[label == c].mean(axis=0)
     comps = []
-    for s in seeds:
-        mean = hyper.mean.copy()
-        mean[:size] = np.where(free, u[s], hyper.mean[:size])
-        comps.append(dataclasses.replace(hyper, mean=mean, source="archetype"))
+    for c in range(k):
+        mean = one.mean.copy()
+        mean[:size] = np.where(free, mu + centres[c] * tau, one.mean[:size])
+        comps.append(dataclasses.replace(one, mean=mean, source="archetype"))
     return Mixture(tuple(comps), np.full(k, 1.0 / k))
 
 

@@ -9,6 +9,7 @@ import re
 import subprocess
 import sys
 from importlib import metadata
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -120,6 +121,23 @@ def test_validate_reports_what_a_valid_log_holds(tmp_path, capsys):
     assert rows["p02"][1:] == ["1", "95", "9.4", "4", "0", "14", "1"]
     assert "2 user(s), 3 session(s), 1146 frames" in out and "40 windows at W = 3 s" in out
     assert "164 critiques, 3 trust reports" in out
+
+
+VR_FILE = Path(__file__).resolve().parents[2] / "shared" / "data" / "hybrid-trust-vr" / \
+    "VR_Based_data.json"
+
+
+def test_validate_reads_the_hybrid_json_as_the_comparison_does(tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    bad.write_text('[{"bad": 1}]')
+    code = main(["validate", str(bad)])
+    out = capsys.readouterr().out
+    assert code == 2 and "not a valid hybrid trust file" in out and "human_id" in out
+    assert "line r + 2" not in out
+    if VR_FILE.exists():
+        code = main(["validate", str(VR_FILE)])
+        out = capsys.readouterr().out
+        assert code == 0 and "a valid hybrid trust file" in out and "100 user(s)" in out
 
 
 def test_validate_counts_windows_at_the_window_given(tmp_path, capsys):

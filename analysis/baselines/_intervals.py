@@ -140,8 +140,11 @@ def require_column(splits: Sequence[UserSplit], column: str, model: str) -> None
     """NotApplicable unless every split has ``column`` (see :func:`has_column`)."""
     lacking = [s.user for s in splits if not has_column(s, column)]
     if lacking:
-        raise NotApplicable(f"{model} needs the {column!r} column, which the frames of user(s) "
-                            f"{lacking[:5]} lack (or hold no value in training)")
+        shown = ", ".join(str(u) for u in lacking[:5])
+        more = f" and {len(lacking) - 5} more" if len(lacking) > 5 else ""
+        raise NotApplicable(f"{model} needs the {column!r} column, which the frames of "
+                            f"{len(lacking)} user(s) lack (or hold no value in training): "
+                            f"{shown}{more}")
 
 
 def column_means(iv: Intervals, column: str) -> np.ndarray:

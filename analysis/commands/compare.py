@@ -66,22 +66,25 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=output_folder, required=True, help="output folder")
     p.add_argument("--json", type=output_file, default=None,
                    help="also write the results JSON here")
+    from ..compare import DEFAULT_NAMES
+
     p.add_argument("--models", nargs="+", action=_Models, default=None, metavar="MODEL",
-                   help="models, separated by commas or spaces (default: the thesis's "
-                        "OPTIMo variants, OPTIMo_fine_alone_rev, OPTIMo_fine_pooled_rev and "
-                        "every baseline); a wrong name lists them all")
+                   help="models, separated by commas or spaces; a wrong name lists them all "
+                        "(default: " + ", ".join(DEFAULT_NAMES) + ")")
     p.add_argument("--format", choices=FORMATS, default="auto", help="format of DATA")
     p.add_argument("--train-sessions", type=integer(1), default=5,
                    help="training sessions per user; the rest are forecast")
     p.add_argument("--users", type=integer(1), default=None,
-                   help="compare only the first N users of the log (a quick look)")
+                   help="compare only the first N users of the log (a quick look; default: "
+                        "all)")
     p.add_argument("--alpha", type=number(0.0, 1.0, low_open=True), default=0.10,
                    help="significance level of the correlation columns")
     p.add_argument("--restarts", type=integer(1), default=10,
                    help="random restarts of each OPTIMo fit")
     p.add_argument("--seed", type=integer(0), default=0, help="seed of the OPTIMo restarts")
     p.add_argument("--jobs", type=integer(1), default=1,
-                   help="processes for OPTIMo's fits (same results for any value)")
+                   help="processes for OPTIMo's fits and forecasts (same results for any "
+                        "value)")
 
 
 @command("compare", "compare trust models (OPTIMo variants, ARMAV, ΔT, AUTC, persistence, Beta) "
@@ -100,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
                                 alpha=float(args.alpha), restarts=args.restarts,
                                 seed=args.seed, progress=True)
     with staged_folder(args.out) as out:
-        _write(comparison, out)
+        written = _write(comparison, out)
         if args.json is not None:
             with staged_file(args.json) as staged:
                 write_json(comparison, staged)
@@ -115,8 +118,10 @@ def run(args: argparse.Namespace) -> int:
     spent = ", ".join(f"{m} {s:.1f} s" for m, s in comparison.seconds.items())
     print(f"best RMSE_f: {best} ({table.loc[best, 'rmse_mean']:.3f})" if best else "")
     print(f"time: {time.perf_counter() - began:.1f} s ({spent})")
-    print(f"wrote table.md, table.csv, users.csv, results.json, cd_rmse.png and "
-          f"predictions.png to {args.out}" + (f"; {args.json}" if args.json else ""))
+    for name, note in comparison.notes.items():
+        print(f"{name} {note}")
+    print(f"wrote {', '.join(written[:-1])} and {written[-1]} to {args.out}"
+          + (f"; {args.json}" if args.json else ""))
     return 0
 
 
@@ -146,7 +151,8 @@ def _ranking_text(comparison) -> str:
             f"mean ranks (lower is better): {order}")
 
 
-def _write(comparison, out: Path) -> None:
+def _write(comparison, out: Path) -> list[str]:
+    """Write the comparison's files into ``out``; their names, in order."""
     from ..compare import write_json
     from ..plots import plot_forecasts
     from ..stats import cd_diagram
@@ -157,6 +163,7 @@ def _write(comparison, out: Path) -> None:
     table.to_csv(out / "table.csv")
     comparison.scores.to_csv(out / "users.csv", index=False)
     write_json(comparison, out / "results.json")
+    written = ["table.md", "table.csv", "users.csv", "results.json"]
     ranked = comparison.ranking()
     if ranked is not None:
         import matplotlib
@@ -167,5 +174,8 @@ def _write(comparison, out: Path) -> None:
         fig = cd_diagram(ranked[1], out / "cd_rmse.png",
                          title="RMSE_f ranks over users (Nemenyi, alpha = 0.05)")
         plt.close(fig)
+        written.append("cd_rmse.png")
     if table["rmse_mean"].notna().any():
         plot_forecasts(comparison, out / "predictions.png")
+        written.append("predictions.png")
+    return written

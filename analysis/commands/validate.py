@@ -18,7 +18,8 @@ from .options import input_file, number
 
 
 def _args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("file", type=input_file, help="frame log (CSV, optionally compressed)")
+    p.add_argument("file", type=input_file,
+                   help="frame log (CSV, optionally compressed), or the hybrid trust JSON")
     p.add_argument("--window", type=number(0.0, low_open=True), default=3.0,
                    help="window length W in seconds used to count evidence windows")
 
@@ -46,27 +47,39 @@ def summarise(frames: pd.DataFrame, window_s: float) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-@command("validate", "check a frame log (CSV) against the schema; print what it holds per user, "
-                     "or every problem")(_args)
+@command("validate", "check a frame log (CSV, or the hybrid trust JSON) against the schema; print "
+                     "what it holds per user, or every problem")(_args)
 def run(args: argparse.Namespace) -> int:
     from datasets import SchemaError
+    from datasets.formats import detect_format
     from datasets.io import ROW_TO_LINE, inspect_frames
     from optimo.evidence import FRAME_COLUMNS
 
     path = str(args.file)
-    frames, problems = inspect_frames(path)
+    hybrid = detect_format(path) == "hybrid-trust"
+    what = "hybrid trust file" if hybrid else "frame log"
+    if hybrid:
+        from datasets.hybrid_vr import read_hybrid_trust
+
+        try:
+            frames, problems = read_hybrid_trust(path).frames, []
+        except SchemaError as exc:
+            frames, problems = pd.DataFrame(), [exc]
+    else:
+        frames, problems = inspect_frames(path)
     if not problems and len(frames) == 0:
         problems = [SchemaError(f"{path}: the file holds a header but no frames")]
     if problems:
-        print(f"{path}: not a valid frame log; {len(problems)} problem(s):")
+        print(f"{path}: not a valid {what}; {len(problems)} problem(s):")
         for problem in problems:
             print(f"  - {str(problem).removeprefix(f'{path}: ').removesuffix(ROW_TO_LINE)}")
-        if any(problem.rows for problem in problems):
+        if not hybrid and any(problem.rows for problem in problems):
             print(f"  ({ROW_TO_LINE.strip(' ()')})")
         return BAD_INPUT
     table = summarise(frames, args.window)
     total = {c: table[c].sum() for c in table.columns if c != "user"}
-    print(f"{path}: a valid frame log")
+    print(f"{path}: a valid {what}" + (" (one session per trial, one frame each)"
+                                         if hybrid else ""))
     print(f"  {len(table)} user(s), {total['sessions']} session(s), {total['frames']} frames, "
           f"{total['seconds']:.1f} s in sessions, {total['windows']} windows at "
           f"W = {args.window:g} s, {total['critiques']} critiques, {total['feedback']} trust "

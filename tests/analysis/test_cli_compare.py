@@ -73,6 +73,41 @@ def test_bad_model_names_and_data_end_with_a_message(log_file, tmp_path, capsys)
     assert not (tmp_path / "y").exists()
     code, _, err = run(["compare", tmp_path / "missing.csv", "--out", tmp_path / "z"], capsys)
     assert code == 2 and "does not exist" in err
+    # the only model asked for cannot be fitted (no 'performance' column): a message
+    code, _, err = run(["compare", log_file, "--out", tmp_path / "w", "--models", "ARMAV_perf"],
+                       capsys)
+    assert code == 2 and "no model could be fitted" in err and "performance" in err
+    assert "Traceback" not in err and not (tmp_path / "w").exists()
+
+
+def test_compare_says_what_it_wrote_and_help_names_the_defaults(log_file, tmp_path, capsys):
+    from analysis.compare import DEFAULT_NAMES
+
+    # one user scored: no ranking, so no CD diagram, and the message does not claim one
+    code, out, err = run(["compare", log_file, "--out", tmp_path / "one", "--users", "1",
+                          "--models", "persistence"], capsys)
+    assert code == 0, err
+    assert not (tmp_path / "one" / "cd_rmse.png").exists() and "cd_rmse.png" not in out
+    assert "predictions.png" in out and (tmp_path / "one" / "predictions.png").exists()
+    code, out, _ = run(["compare", "--help"], capsys)
+    text = " ".join(out.split())
+    assert "OPTIMo_fine_pooled_adv" in text and "OPTIMo_auto" in text
+    assert all(name in text for name in DEFAULT_NAMES)
+    assert "(default: None)" not in text and text.count("default: OPTIMo_auto") == 1
+
+
+def test_a_model_missing_a_column_names_how_many_users_lack_it():
+    import pandas as pd
+
+    from analysis.baselines.base import NotApplicable, UserSplit
+    from analysis.baselines.registry import build
+
+    frame = pd.DataFrame({"user": "u", "session": [0, 1], "time": 0.0, "agent_ok": 1,
+                          "intervening": 0, "external": 0, "critique": float("nan"),
+                          "feedback": 0.5})
+    splits = [UserSplit(f"u{j}", frame.iloc[:1], frame.iloc[1:]) for j in range(7)]
+    with pytest.raises(NotApplicable, match="7 user\\(s\\) lack .*u0, u1, u2, u3, u4 and 2 more"):
+        build("ARMAV_perf").fit(splits)
 
 
 @pytest.mark.skipif(not VR.exists(), reason="the hybrid VR data is not beside the checkout")
