@@ -1,42 +1,42 @@
-"""Cohort fits: a population over Θ learned jointly from many users (empirical Bayes, §7.2).
+"""Cohort fits: a population over Θ learned from many users, and every user personalised
+under it (§7.2).
 
 :func:`fit_cohort` fits the hierarchical model
 
     u_j ~ N(mu, diag(tau^2))          (user j's parameters on the natural scale)
     evidence_j ~ OPTIMo(Θ(u_j))
 
-by maximising the (Laplace-approximated) marginal likelihood of (mu, tau) -- empirical Bayes --
-and personalises every user under the result. The algorithm is EM over the users' parameters:
+and returns every user's maximum a posteriori Θ under the learned population. Its steps:
 
-1. **Personalise.** Every user is fitted (:func:`optimo.fit`, maximum a posteriori) under the
-   current population: on the first round with random restarts drawn from it, afterwards as one
-   climb from where the previous round's analysis predicted the user's optimum.
-2. **Quadratic picture.** At each user's optimum the log-likelihood is replaced by its second-
-   order expansion (the gradient from the exact forward-backward pass, the Hessian by central
-   differences of it, in one batched evaluation). Directions where the log-likelihood is flat or
-   bends upwards, where the data say nothing locally, carry neither curvature nor slope (a
-   quadratic would extrapolate the slope without end there).
-3. **Empirical Bayes on the pictures.** With Gaussian pictures the marginal likelihood of
-   (mu, tau) -- each user's likelihood integrated over the population -- is a closed form, and
-   it is maximised directly (its gradient holds the users' posterior means and variances, the
-   variance term being what keeps tau from collapsing onto the spread of point estimates). A
-   weak hyperprior from the default population keeps mu and tau defined for small cohorts and
-   for parameters no user's data inform (e.g. critiques in a data set without them).
-4. Back to 1 with the new population, until neither the users' optima nor the population
-   move (usually three to six rounds). A
-   coordinate of the population mean that turns back between rounds takes half steps from then
-   on, so that an update the local pictures overshoot settles instead of swinging. (Longer
-   steps for coordinates that keep going one way, as in Rprop, made cohorts diverge.) A weakly
-   informed parameter -- on a 20-user cohort, the misclick rate -- can still be sliding by a
-   tenth of a spread per round when ``max_rounds`` is reached; the summary then says
-   ``converged: False`` and a warning is logged.
+1. **The centre.** One Θ for all users (:func:`optimo.fit_pooled`: the MAP under the
+   hyperprior, refined by maximum likelihood) is the population's mean mu. Every user is
+   fitted from it, so their climbs start near their optima.
+2. **The spread.** tau is a multiple of the hyperprior's spread, chosen by forward chaining
+   inside the training sessions (``spread="cv"``, the default; :func:`inner_errors`,
+   :func:`spread_by_rule`): the centre and every user are fitted again to the first half of
+   their sessions under each multiple of :data:`SPREADS`, each user forecasts the reports of
+   the rest, and the narrowest multiple within one standard error of the best wins.
+3. **The users**, all at once on the grouped engine (:func:`optimo.many.fit_many`), at
+   ``coarse_bins``, then polished at :data:`~optimo.fitting.REFINE_BINS`; their models predict at
+   ``bins``.
 
-Each user's model is the last round's fit; ``CohortFit.pooled`` is one Θ fitted to all users
-together under the hyperprior (one climb from the population centre). Users are independent
-within a round, so ``jobs=N`` spreads them over N processes (joblib) with identical results for
-every N.
+**Why not empirical Bayes alone.** ``spread="eb"`` learns tau (and moves mu) by empirical Bayes:
+rounds of the users' fits, a quadratic picture of each user's log-likelihood at their optimum
+(the gradient from the exact forward-backward pass, the Hessian by central differences; flat or
+upward-bending directions carry nothing), and one EM step of the pictures' closed-form
+(Laplace) marginal likelihood under a weak hyperprior (:func:`_em_step`). On short sequences
+the marginal likelihood says little about tau: on the VR data (five reports per user) the EM
+rounds moved the spreads by a few per cent a round, so the result was the starting spread
+(started at a tenth of the hyperprior's, the users forecast the test reports at 0.0627; at
+the hyperprior's, 0.0713; the pooled fit 0.0636), and maximising the closed form outright
+(:func:`_empirical_bayes`) extrapolated the local pictures to the bounds of the noise scales
+and spreads of 1e-6. Forward chaining asks the question that matters -- which spread forecasts
+best -- and its answer can be checked.
+
+``CohortFit.alone`` holds every user fitted under the hyperprior alone, with restarts;
+``CohortFit.pooled`` the centre. ``jobs`` sets the likelihood engine's threads; the result is
+the same for any number.
 """
-
 from __future__ import annotations
 
 import dataclasses
