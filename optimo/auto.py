@@ -9,8 +9,9 @@ w_it held at 0) fits studies where not taking the robot's advice lowers trust. O
 users can beat personal models when each user's data are few, and archetypes can beat both when
 users come in kinds. No choice wins everywhere, so :func:`fit_auto` makes it from the data:
 
-1. **The fold.** Each user's last training session is held out; everything is fitted to the
-   sessions before it (:func:`optimo.cohort.inner_split`).
+1. **The fold.** Each user's later training sessions are held out (the second half, as the
+   comparison holds out the sessions after the training ones; :data:`optimo.cohort.INNER_FOLD`);
+   everything is fitted to the sessions before them (:func:`optimo.cohort.inner_split`).
 2. **Candidates.** For each family in ``families``: the pooled fit; users fitted under a
    population centred on it, at the spread :func:`optimo.fit_cohort` chooses
    (``"cohort"``); users fitted under the archetypes of :func:`optimo.fit_archetypes`
@@ -131,8 +132,9 @@ def choice_reason(scores: pd.DataFrame) -> str:
     chosen = scores[scores["chosen"]].iloc[0]
     fam, mode = scores[scores["chosen"]].index[0]
     others = ranked[~ranked["chosen"]]
-    text = (f"{fam} family, {mode}: held-out rmse_f {chosen['rmse']:.4f} on the last training "
-            f"session of {int(chosen['users'])} users ({int(chosen['reports'])} reports)")
+    text = (f"{fam} family, {mode}: held-out rmse_f {chosen['rmse']:.4f} on the later "
+            f"training sessions of {int(chosen['users'])} user(s) ({int(chosen['reports'])} "
+            f"reports)")
     if len(others):
         (f2, m2), nxt = others.index[0], others.iloc[0]
         text += f", against {nxt['rmse']:.4f} for the next best ({f2}, {m2})"
@@ -148,8 +150,8 @@ def fit_auto(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: int
     Parameters
     ----------
     train : mapping
-        User -> training :class:`~optimo.Evidence` (sessions in order; the last one of each user
-        with two or more is the inner fold's).
+        User -> training :class:`~optimo.Evidence` (sessions in order; the later half of each
+        user with two or more is the inner fold's).
     restarts, seed, jobs, window_s, bins, coarse_bins, prior :
         As in :func:`optimo.fit_cohort`.
     families : mapping, optional
@@ -180,5 +182,71 @@ def fit_auto(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: int
                     if cands[f].made(m) is not None})
 
 
-__all__ = ["AutoFit", "FAMILIES", "MODES", "choice_reason", "choose", "fit_auto",
-           "gather_errors"]
+#: What :func:`fit_family` fits when the training sessions cannot be split into a fold with
+#: a report to forecast: the thesis's transition, the plain default.
+FALLBACK_FAMILY = "thesis"
+
+#: Options a family sets, and their defaults in :func:`optimo.fit`.
+_FAMILY_OPTIONS = {"sigma_t": None, "sigma_f": None, "w_tr": None, "w_ti": None,
+                   "prior_sd": None}
+
+
+def fit_family(ev, family: str = "auto", **options):
+    """:func:`optimo.fit` with a transition family by name, or chosen by forward chaining.
+
+    ``family`` is a name of :data:`FAMILIES` or ``"auto"``. With ``"auto"`` every family is
+    fitted to the earlier half of each sequence's sessions (:func:`optimo.cohort.inner_split`),
+    forecasts the reports of the later half from the end of the earlier (the predictive
+    mean), and the family with the least summed squared error (ties to the simpler) is
+    fitted to all sessions. Only the evidence given is read: pass the training sessions.
+    When no sequence has two sessions with a report in the later ones there is nothing to
+    choose by, and :data:`FALLBACK_FAMILY` is fitted (the summary says so).
+
+    The returned model's ``summary["family"]`` holds the family, the reason in words and,
+    for ``"auto"``, the held-out scores of every family.
+    """
+    from .cohort import _forecast_errors, inner_split
+    from .evidence import Evidence
+    from .fitting import fit
+
+    if family != "auto" and family not in FAMILIES:
+        raise ValueError(f"family must be 'auto' or one of {list(FAMILIES)}, got {family!r}")
+    clash = sorted(k for k, default in _FAMILY_OPTIONS.items()
+                   if options.get(k, default) is not default)
+    if clash:
+        raise ValueError(f"family={family!r} sets {', '.join(clash)}; leave them unset")
+    base = {k: v for k, v in options.items() if k not in _FAMILY_OPTIONS}
+    if family != "auto":
+        model = fit(ev, **base, **FAMILIES[family])
+        model.summary["family"] = {"family": family, "reason": "given"}
+        return model
+    seqs = [ev] if isinstance(ev, Evidence) else list(ev)
+    if not seqs or any(not isinstance(s, Evidence) or len(s) == 0 for s in seqs):
+        raise ValueError("ev must be a non-empty Evidence or a non-empty list of them")
+    train = dict(enumerate(seqs))
+    inner, held, scored = inner_split(train, list(train))
+    inner_ev = [inner[n] for n in range(len(seqs))]
+    errors = {}
+    if scored:
+        for name, opts in FAMILIES.items():
+            model = fit(inner_ev if len(seqs) > 1 else inner_ev[0], **base, **opts)
+            err = _forecast_errors(dict.fromkeys(range(len(seqs)), model), inner, held, scored)
+            reports = int(sum(np.isfinite(held[n].f).sum() for n in scored))
+            errors[(name, "pooled" if len(seqs) > 1 else "personal")] = (err, reports)
+    if not errors:
+        chosen, reason, scores = FALLBACK_FAMILY, (
+            "no sequence has two sessions with a report in the later ones: nothing to choose "
+            f"by, so the {FALLBACK_FAMILY} family"), None
+    else:
+        (chosen, _), table = choose(errors)
+        reason = choice_reason(table)
+        scores = {f: (None if not math.isfinite(r) else r)
+                  for (f, _), r in table["rmse"].items()}
+    log.info("fit_family chose %s", reason)
+    model = fit(ev, **base, **FAMILIES[chosen])
+    model.summary["family"] = {"family": chosen, "reason": reason, "rmse": scores}
+    return model
+
+
+__all__ = ["AutoFit", "FALLBACK_FAMILY", "FAMILIES", "MODES", "choice_reason", "choose",
+           "fit_auto", "fit_family", "gather_errors"]

@@ -228,9 +228,10 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
     spread : "cv", "eb" or float
         How wide the population is around its centre (the pooled fit), as a multiple of the
         hyperprior's spread: ``"cv"`` chooses the multiple among :data:`SPREADS` by how well
-        the users fitted under it forecast the reports of their last training session from
-        the sessions before (forward chaining; never the test sessions); ``"eb"`` learns the
-        spread of every parameter by empirical Bayes (module docstring); a number fixes it.
+        the users fitted under it forecast the reports of their later training sessions from
+        the earlier ones (forward chaining, :data:`INNER_FOLD`; never the test sessions);
+        ``"eb"`` learns the spread of every parameter by empirical Bayes (module docstring); a
+        number fixes it.
     centre : OPTIMo, optional
         The pooled fit of these users with these options (:func:`optimo.fit_pooled`), when
         already made (a comparison shares it between variants).
@@ -392,7 +393,7 @@ def _rounds(pop, hyper, max_rounds, tol, progress, *, seqs, template, base, opti
 
 def _choose_spread(train, users, restarts, seed, hyper, coarse_bins, bins, *, seqs, template,
                    base, options, work, stall, jobs, pooled=None) -> tuple[float, dict]:
-    """The spread of :data:`SPREADS` whose users forecast their last training session best
+    """The spread of :data:`SPREADS` whose users forecast their later training sessions best
     (:func:`inner_errors`, :func:`spread_by_rule`); :data:`EB_START` when fewer than three
     users can be scored."""
     scores = inner_errors(train, users, pooled, template=template, base=base, options=options,
@@ -420,7 +421,7 @@ def spread_by_rule(scores: dict) -> tuple[float, dict]:
         if total[scale] <= total[best] + se:
             chosen = scale
             break
-    return chosen, {"fold": "last training session", "users": len(errors[0.0]),
+    return chosen, {"fold": INNER_FOLD, "users": len(errors[0.0]),
                     "reports": reports,
                     "rmse": {str(k): math.sqrt(v / reports) if math.isfinite(v) else None
                              for k, v in total.items()},
@@ -457,7 +458,7 @@ def inner_split(train: Mapping, users, fold: str | None = None) -> tuple[list, l
 
 def inner_errors(train, users, pooled, *, template, base, options, work, stall, jobs,
                  spreads=SPREADS) -> dict | None:
-    """Per-user squared errors of the forecasts of each user's last training session, by the
+    """Per-user squared errors of the forecasts of each user's later training sessions, by the
     pooled fit (key 0.0) and by users fitted under populations of each spread (keys
     ``spreads``), everything fitted to the sessions before (:func:`inner_split`).
 

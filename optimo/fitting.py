@@ -346,7 +346,8 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         prior_sd: dict[str, float] | None = None, prior=None, bins: int = 300,
         coarse_bins: int | None = 60, refine: int = 2, engine: str = "auto",
         w_tr: float | str | None = None, w_ti: float | str | None = None, threads: int = 1,
-        stall: tuple[int, float] | None = None, refine_bins: int | None = None) -> OPTIMo:
+        stall: tuple[int, float] | None = None, refine_bins: int | None = None,
+        family: str | None = None) -> OPTIMo:
     """Personalise OPTIMo to one user's evidence (or to a pooled group) under a population.
 
     Parameters
@@ -427,6 +428,13 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         Early stopping of the climbs at ``bins`` (the refinement, or every climb without a
         coarse stage): a climb whose best value rose by less than ``stall[1]`` nats over its
         last ``stall[0]`` evaluations stops there.
+    family : str, optional
+        A transition family of :data:`optimo.auto.FAMILIES` by name (``"thesis"``, ``"rev"``,
+        ``"adv"``: it sets ``sigma_t``, ``sigma_f``, ``w_tr``, ``w_ti`` and ``prior_sd``, which
+        must then be left unset), or ``"auto"``: each family is fitted to the earlier half of
+        the training sessions, forecasts the reports of the later half, and the family with
+        the least squared error is fitted to all of them (:func:`optimo.auto.fit_family`;
+        ``model.summary["family"]`` says which and why).
 
     Returns
     -------
@@ -434,6 +442,11 @@ def fit(ev: Evidence | Sequence[Evidence], restarts: int = 10, seed: int | None 
         The winning model; ``model.summary`` holds the log-likelihood, the log prior, every
         restart's result and parameters, and the parameters that ended on a bound.
     """
+    if family is not None:
+        options = {k: v for k, v in locals().items() if k not in ("ev", "family")}
+        from .auto import fit_family
+
+        return fit_family(ev, family, **options)
     seqs = [ev] if isinstance(ev, Evidence) else list(ev)
     if not seqs or any(not isinstance(s, Evidence) or len(s) == 0 for s in seqs):
         raise ValueError("ev must be a non-empty Evidence or a non-empty list of them")

@@ -256,7 +256,7 @@ class OPTIMoModel:
 class OPTIMoAuto(OPTIMoModel):
     """OPTIMo whose transition family and way of sharing are chosen per data set by forward
     chaining inside the training sessions (:mod:`optimo.auto`): each candidate forecasts every
-    user's last training session from the sessions before it, and the least squared error wins.
+    user's later training sessions from the earlier ones, and the least squared error wins.
 
     Parameters
     ----------

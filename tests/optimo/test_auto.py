@@ -98,3 +98,45 @@ def test_the_comparisons_auto_never_reads_the_test_sessions():
     (c1, t1, m1), (c2, t2, m2) = outcomes
     assert c1 == c2 and m1 == m2
     pd.testing.assert_frame_equal(t1, t2)
+
+
+def test_fit_with_a_family_by_name_is_fit_with_its_options(cohort):
+    ev = cohort["u00"]
+    named = optimo.fit(ev, family="rev", seed=0, **FAST)
+    spelled = optimo.fit(ev, seed=0, **FAST, **FAMILIES["rev"])
+    assert named.params == spelled.params
+    assert named.summary["family"] == {"family": "rev", "reason": "given"}
+    with pytest.raises(ValueError, match="sets w_tr"):
+        optimo.fit(ev, family="rev", w_tr=0.1, **FAST)
+    with pytest.raises(ValueError, match="family must be"):
+        optimo.fit(ev, family="reverting", **FAST)
+
+
+def test_fit_auto_for_one_user_chooses_by_forecasting_its_later_sessions(cohort):
+    ev = cohort["u01"]
+    model = optimo.fit(ev, family="auto", seed=0, **FAST)
+    chosen = model.summary["family"]
+    # the scores, recomputed through the public API: each family fitted to the first three
+    # of the six sessions forecasts the reports of the last three from its last belief
+    inner, held = ev.sessions(0, 3), ev.sessions(3)
+    seen = np.isfinite(held.f)
+    rmse = {}
+    for name in FAMILIES:
+        m = optimo.fit(inner, family=name, seed=0, **FAST)
+        pred = m.predict(held, "f", prior=m.filter(inner).last)
+        rmse[name] = float(np.sqrt(np.mean((pred.probs[seen] @ pred.outcomes
+                                            - held.f[seen]) ** 2)))
+    assert chosen["rmse"] == pytest.approx(rmse, rel=1e-9)
+    assert chosen["family"] == min(rmse, key=rmse.get)
+    assert f"{rmse[chosen['family']]:.4f}" in chosen["reason"]
+    # and the chosen family is then fitted to all six sessions
+    again = optimo.fit(ev, family=chosen["family"], seed=0, **FAST)
+    assert model.params == again.params
+
+
+def test_fit_auto_falls_back_to_the_thesis_family_without_a_fold(cohort):
+    one = cohort["u02"].sessions(0, 1)
+    model = optimo.fit(one, family="auto", seed=0, **FAST)
+    assert model.summary["family"]["family"] == "thesis"
+    assert "nothing to choose by" in model.summary["family"]["reason"]
+    assert model.params == optimo.fit(one, seed=0, **FAST).params
