@@ -32,7 +32,9 @@ REFERENCE = "b5b16bd"
 
 
 def run(tree: Path, data: Path, out: Path, users: int | None, jobs: int,
-        models: list[str] | None) -> tuple[float, dict, str]:
+        models: list[str] | None) -> tuple[float, float, dict]:
+    """Wall and CPU seconds (of the process tree) of one ``trustseek compare``, and its
+    results.json."""
     cmd = [sys.executable, "-c", "import sys; from analysis.cli import main; "
                                  "sys.exit(main(sys.argv[1:]))",
            "compare", str(data), "--out", str(out), "--jobs", str(jobs)]
@@ -41,16 +43,20 @@ def run(tree: Path, data: Path, out: Path, users: int | None, jobs: int,
     if models:
         cmd += ["--models", *models]
     env = dict(os.environ, PYTHONPATH=str(tree), MPLBACKEND="Agg")
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     began = time.perf_counter()
     done = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - began
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
     if done.returncode != 0:
         raise SystemExit(f"compare failed in {tree}:\n{done.stderr[-2000:]}")
     result = json.loads((out / "results.json").read_text())
-    return wall, result, done.stdout
+    return wall, cpu, result
 
 
 def export(commit: str, into: Path) -> Path:
+    into.mkdir(parents=True, exist_ok=True)
     archive = subprocess.run(["git", "-C", str(ROOT), "archive", commit], capture_output=True,
                              check=True)
     subprocess.run(["tar", "-x", "-C", str(into)], input=archive.stdout, check=True)
@@ -89,19 +95,20 @@ def main() -> None:
                                      "persistence", "ARMAV_online", "ARMAV_aggr",
                                      "DeltaT_online", "DeltaT_aggr", "AUTC", "Beta_person",
                                      "Beta_population"]
-            wall, result, _ = run(ROOT, data, tmp / "large", None, args.jobs, models)
+            wall, cpu, result = run(ROOT, data, tmp / "large", None, args.jobs, models)
             peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-            print(f"{args.large} users, {len(models)} models, --jobs {args.jobs}: {wall:.0f} s, "
-                  f"peak memory of a process {peak:.0f} MB")
+            print(f"{args.large} users, {len(models)} models, --jobs {args.jobs}: {wall:.0f} s "
+                  f"wall, {cpu:.0f} s CPU, peak memory of a process {peak:.0f} MB")
             for name, m in result["models"].items():
                 print(f"  {name:30s} rmse_f {m['rmse_mean']}")
             return
         ref = export(args.reference, tmp / "ref")
-        t_ref, r_ref, _ = run(ref, args.data, tmp / "old", args.users, args.jobs, args.models)
-        t_new, r_new, _ = run(ROOT, args.data, tmp / "new", args.users, args.jobs, args.models)
+        t_ref, c_ref, r_ref = run(ref, args.data, tmp / "old", args.users, args.jobs, args.models)
+        t_new, c_new, r_new = run(ROOT, args.data, tmp / "new", args.users, args.jobs, args.models)
     print(f"{args.data.name}, {len(r_new['users'])} users, --jobs {args.jobs}")
-    print(f"  reference {args.reference}: {t_ref:6.1f} s")
-    print(f"  this checkout:    {t_new:6.1f} s   ratio {t_ref / t_new:.2f}x")
+    print(f"  reference {args.reference}: {t_ref:6.1f} s wall {c_ref:7.1f} s CPU")
+    print(f"  this checkout:     {t_new:6.1f} s wall {c_new:7.1f} s CPU   "
+          f"ratio {t_ref / t_new:.2f}x wall, {c_ref / c_new:.2f}x CPU")
     names = list(dict.fromkeys(list(r_ref["models"]) + list(r_new["models"])))
     print(f"  {'model':30s} {'reference':>10s} {'now':>8s}")
     for name in names:

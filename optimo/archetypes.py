@@ -47,7 +47,15 @@ import numpy as np
 import pandas as pd
 from scipy.special import logsumexp
 
-from .cohort import _EXTRA, Setup, _inverse, _Picture, _pictures, _template_options
+from .cohort import (
+    _EXTRA,
+    Setup,
+    _inverse,
+    _Picture,
+    _pictures,
+    _template_options,
+    log_spread,
+)
 from .evidence import Evidence
 from .fitting import POLISH_STALL, REFINE_BINS, fit_pooled
 from .histogram import HistogramBackend
@@ -397,8 +405,6 @@ def _initial(pictures, k: int, one: Population, free: np.ndarray,
     return Mixture(tuple(comps), np.full(k, 1.0 / k))
 
 
-#: Bounds of a component's log spread.
-_LOG_TAU = (math.log(1e-6), math.log(1e6))
 
 
 def _em(pictures, mixture: Mixture, hyper: Population, free: np.ndarray, iterations: int,
@@ -448,11 +454,7 @@ def _em(pictures, mixture: Mixture, hyper: Population, free: np.ndarray, iterati
                 mu = np.minimum(np.maximum((prec * (w @ m) + mu0 / sd0**2)
                                            / (total_w * prec + 1.0 / sd0**2), lo), hi)
                 spread = w @ ((m - mu) ** 2 + var)
-                x = np.log(tau)
-                for _ in range(8):       # Newton on a concave function of log tau
-                    e = np.exp(-2.0 * x)
-                    x = x - (-total_w + spread * e - (x - log_sd0)) / (-2.0 * spread * e - 1.0)
-                tau = np.exp(np.minimum(np.maximum(x, _LOG_TAU[0]), _LOG_TAU[1]))
+                tau = np.exp(log_spread(total_w, spread, log_sd0, np.log(tau)))
             mean, sd = comp.mean.copy(), comp.sd.copy()
             mean[:size] = np.where(free, mu, comp.mean[:size])
             sd[:size] = np.where(free, tau, comp.sd[:size])

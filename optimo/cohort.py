@@ -643,6 +643,46 @@ def _empirical_bayes(pictures: list[_Picture], pop: Population, hyper: Populatio
     return new, list(means)
 
 
+#: The range of a population's spreads, on the log scale.
+LOG_TAU = (math.log(1e-6), math.log(1e6))
+
+
+def log_spread(n, spread, log_sd0, start=None, bounds=LOG_TAU) -> np.ndarray:
+    """The log tau maximising -n log tau - spread / (2 tau^2) - (log tau - log_sd0)^2 / 2 in
+    ``bounds``, per coordinate (the M step of a spread: n users' weight, their summed squared
+    deviations plus posterior variances, a log-normal hyperprior of unit width).
+
+    The derivative in x = log tau, f(x) = -n + spread e^(-2x) - (x - log_sd0), falls
+    monotonically, so its root is bracketed and found by Newton steps inside the bracket,
+    bisecting where a step would leave it: an unguarded step from the right of the root of
+    this convex function jumps far to the left, where e^(-2x) overflows (a 1000-user cohort's
+    did, with n = 1000).
+    """
+    spread = np.asarray(spread, dtype=float)
+    shape = spread.shape
+    n = np.broadcast_to(np.asarray(n, dtype=float), shape)
+    c = np.broadcast_to(np.asarray(log_sd0, dtype=float), shape)
+    lo, hi = np.full(shape, bounds[0]), np.full(shape, bounds[1])
+
+    def f(x):
+        return -n + spread * np.exp(-2.0 * x) - (x - c)
+
+    below, above = f(lo) <= 0, f(hi) >= 0          # the root is outside the bounds
+    if start is None:
+        start = 0.5 * np.log(np.maximum(spread, 1e-300) / np.maximum(n, 1.0))
+    x = np.clip(np.broadcast_to(start, shape), lo, hi).astype(float)
+    for _ in range(200):
+        fx = f(x)
+        lo, hi = np.where(fx > 0, x, lo), np.where(fx > 0, hi, x)
+        step = x - fx / (-2.0 * spread * np.exp(-2.0 * x) - 1.0)
+        step = np.where((step > lo) & (step < hi), step, 0.5 * (lo + hi))
+        moved = np.max(np.abs(step - x), initial=0.0)
+        x = step
+        if moved <= 1e-14 * (1.0 + np.max(np.abs(x), initial=0.0)):
+            break
+    return np.where(below, bounds[0], np.where(above, bounds[1], x))
+
+
 def _em_step(pictures: list[_Picture], pop: Population, hyper: Population,
              step: np.ndarray | None = None):
     """One EM step of the users' Laplace marginal likelihood of the population (mu, tau) under
@@ -696,13 +736,7 @@ def _em_step(pictures: list[_Picture], pop: Population, hyper: Population,
         mu_new = np.clip((prec * m.sum(axis=0) + mu0 / sd0**2) / (n * prec + 1.0 / sd0**2),
                          lo, hi)
         spread = np.sum((m - mu_new) ** 2 + var, axis=0)
-        x = np.log(tau)
-        for _ in range(30):              # Newton on the concave objective in log tau
-            e = np.exp(-2.0 * x)
-            d1 = -n + spread * e - (x - np.log(sd0))
-            d2 = -2.0 * spread * e - 1.0
-            x = np.clip(x - d1 / d2, math.log(1e-6), math.log(1e6))
-        tau_new = np.exp(x)
+        tau_new = np.exp(log_spread(n, spread, np.log(sd0), np.log(tau)))
         done = np.all(np.abs(mu_new - mu) <= 1e-12 * (1 + np.abs(mu))) and np.all(
             np.abs(tau_new - tau) <= 1e-12 * tau)
         mu, tau = mu_new, tau_new

@@ -210,3 +210,23 @@ def test_posterior_covariances_stay_positive_when_curvatures_span_many_decades()
         var = np.diag(_inverse(a, 1e-2))
         assert np.all(var > 0) and np.all(var <= 100 * (1 + 1e-9))
     assert failures > 0          # the case is a real one for the plain inverse
+
+
+@pytest.mark.parametrize("n, spread, centre, start", [
+    (1000.0, 1.0, 0.0, 0.0),          # an unguarded Newton step from here overflowed
+    (1000.0, 1e-14, -2.0, 5.0),       # the root below the lower bound
+    (3.0, 1e14, 0.5, -10.0),          # and above the upper
+    (5.0, 2.0, -1.0, None), (1e-9, 1e-8, 0.5, 0.0), (40.0, 0.3, -3.0, 10.0)])
+def test_the_spread_update_maximises_its_objective_at_any_scale(n, spread, centre, start):
+    from optimo.cohort import LOG_TAU, log_spread
+
+    x = log_spread(n, np.array([spread]), np.array([centre]),
+                   None if start is None else np.array([start]))[0]
+
+    def minus(v):
+        return n * v + spread * np.exp(-2.0 * v) / 2 + (v - centre) ** 2 / 2
+
+    best = optimize.minimize_scalar(minus, bounds=LOG_TAU, method="bounded",
+                                    options={"xatol": 1e-11})
+    assert np.isfinite(x) and LOG_TAU[0] <= x <= LOG_TAU[1]
+    assert minus(x) <= minus(best.x) + 1e-9 * (1 + abs(minus(best.x)))
