@@ -3,19 +3,20 @@ the package can make, against persistence, in the comparison's own protocol and 
 
 Data sets (every user's sessions 1-5 train, 6-10 test):
 
-* ``sampled:S`` -- ``datasets.sample_cohort(users, seed=S)``: OPTIMo's own model (60-s sessions);
+* ``sampled:S`` -- ``datasets.sample_cohort(users, seed=S)``: OPTIMo's own model;
 * ``reputation:S`` -- ``datasets.sample_reputation_cohort(users, seed=S)``: Beta-reputation
   supervisors whose interventions follow failures (not OPTIMo's model);
 * ``humans:S`` -- simulated human supervisors (:mod:`hardware.sim.human`, every archetype)
   supervising the CONST agent over the course (``benchmarks/human_recovery.py``'s logs);
 * ``vr`` -- the public hybrid VR data, when it is beside the checkout (``--vr``).
 
-For each: mean test RMSE_f of the models, what ``OPTIMo_auto`` chose, and the comparison's own
-test of auto against persistence -- the Friedman / Nemenyi ranking of ``analysis.compare_models``
-(auto significantly worse when its mean rank is behind persistence's by more than the critical
-difference) -- with a one-sided Wilcoxon signed-rank p of the per-user RMSE_f beside it.
+Sessions are ``--session-s`` long (30 s: ten 3-s windows). For each: mean test RMSE_f of the
+models, what ``OPTIMo_auto`` chose, and the comparison's own test of auto against persistence
+-- the Friedman / Nemenyi ranking of ``analysis.compare_models`` (auto significantly worse when
+its mean rank is behind persistence's by more than the critical difference) -- with a one-sided
+Wilcoxon signed-rank p of the per-user RMSE_f beside it.
 
-    python benchmarks/auto_acceptance.py [--users 10] [--seeds 3 4] [--jobs 2]
+    python benchmarks/auto_acceptance.py [--users 10] [--seeds 3 4] [--session-s 30] [--jobs 2]
         [--sets sampled,reputation,humans] [--vr]
 """
 
@@ -39,29 +40,29 @@ MODELS = ["OPTIMo_auto", "OPTIMo_fine_pooled_adv", "OPTIMo_fine_cohort", "persis
           "ARMAV_aggr", "Beta_population"]
 
 
-def humans(users: int, seed: int) -> pd.DataFrame:
+def humans(users: int, seed: int, session_s: float) -> pd.DataFrame:
     from human_recovery import person_log
 
     from hardware.sim.human import ARCHETYPES
 
     kinds = list(ARCHETYPES)
-    logs = [person_log(kinds[j % len(kinds)], seed * 100 + j, 10, 30.0)[0]
+    logs = [person_log(kinds[j % len(kinds)], seed * 100 + j, 10, session_s)[0]
             for j in range(users)]
     return pd.concat(logs, ignore_index=True)
 
 
-def data_set(name: str, users: int):
+def data_set(name: str, users: int, session_s: float):
     kind, _, seed = name.partition(":")
     if kind == "vr":
         return datasets.read_hybrid_trust(VR)
     seed = int(seed)
     if kind == "sampled":
-        cohort = datasets.sample_cohort(users, seed=seed, sessions=10, session_s=60.0)
+        cohort = datasets.sample_cohort(users, seed=seed, sessions=10, session_s=session_s)
     elif kind == "reputation":
         cohort = datasets.sample_reputation_cohort(users, seed=seed, sessions=10,
-                                                   session_s=60.0)
+                                                   session_s=session_s)
     elif kind == "humans":
-        return humans(users, seed)
+        return humans(users, seed, session_s)
     else:
         raise SystemExit(f"unknown data set {name!r}")
     return pd.concat([u.frames for u in cohort], ignore_index=True)
@@ -90,6 +91,7 @@ def main() -> None:
     ap.add_argument("--users", type=int, default=10)
     ap.add_argument("--seeds", type=int, nargs="+", default=[3, 4])
     ap.add_argument("--sets", default="sampled,reputation,humans")
+    ap.add_argument("--session-s", type=float, default=30.0)
     ap.add_argument("--vr", action="store_true")
     ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args()
@@ -99,7 +101,8 @@ def main() -> None:
     rows = []
     for name in names:
         began = time.perf_counter()
-        comparison = compare_models(data_set(name, args.users), MODELS, jobs=args.jobs)
+        data = data_set(name, args.users, args.session_s)
+        comparison = compare_models(data, MODELS, jobs=args.jobs)
         table = comparison.table()
         row = {"data": name, **verdict(comparison),
                "best": table["rmse_mean"].idxmin(),

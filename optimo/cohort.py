@@ -652,33 +652,36 @@ def log_spread(n, spread, log_sd0, start=None, bounds=LOG_TAU) -> np.ndarray:
     ``bounds``, per coordinate (the M step of a spread: n users' weight, their summed squared
     deviations plus posterior variances, a log-normal hyperprior of unit width).
 
-    The derivative in x = log tau, f(x) = -n + spread e^(-2x) - (x - log_sd0), falls
-    monotonically, so its root is bracketed and found by Newton steps inside the bracket,
-    bisecting where a step would leave it: an unguarded step from the right of the root of
-    this convex function jumps far to the left, where e^(-2x) overflows (a 1000-user cohort's
-    did, with n = 1000).
+    At the maximum, x = log tau solves spread e^(-2x) = n + x - log_sd0. Newton's method runs on
+    the logarithm of that equation, log spread - 2x - log(n + x - log_sd0) = 0, which is nearly
+    linear in x (on the equation itself, a step from the right of the root jumps far to the left
+    where e^(-2x) overflows -- a 1000-user cohort's did -- and climbs back half a unit a step),
+    inside a bracket kept from the sign of the derivative, bisecting where a step would leave it.
     """
-    spread = np.asarray(spread, dtype=float)
+    spread = np.maximum(np.asarray(spread, dtype=float), 1e-300)
     shape = spread.shape
     n = np.broadcast_to(np.asarray(n, dtype=float), shape)
     c = np.broadcast_to(np.asarray(log_sd0, dtype=float), shape)
     lo, hi = np.full(shape, bounds[0]), np.full(shape, bounds[1])
 
-    def f(x):
-        return -n + spread * np.exp(-2.0 * x) - (x - c)
+    def rising(x):          # the objective's derivative is positive: the root lies right of x
+        return spread * np.exp(-2.0 * x) > n + x - c
 
-    below, above = f(lo) <= 0, f(hi) >= 0          # the root is outside the bounds
+    below, above = ~rising(lo), rising(hi)          # the root is outside the bounds
     if start is None:
-        start = 0.5 * np.log(np.maximum(spread, 1e-300) / np.maximum(n, 1.0))
+        start = 0.5 * np.log(spread / np.maximum(n, 1.0))
     x = np.clip(np.broadcast_to(start, shape), lo, hi).astype(float)
-    for _ in range(200):
-        fx = f(x)
-        lo, hi = np.where(fx > 0, x, lo), np.where(fx > 0, hi, x)
-        step = x - fx / (-2.0 * spread * np.exp(-2.0 * x) - 1.0)
-        step = np.where((step > lo) & (step < hi), step, 0.5 * (lo + hi))
+    log_s = np.log(spread)
+    for _ in range(100):
+        up = rising(x)
+        lo, hi = np.where(up, x, lo), np.where(up, hi, x)
+        z = n + x - c
+        safe = np.where(z > 0, z, 1.0)
+        step = x - (log_s - 2.0 * x - np.log(safe)) / (-2.0 - 1.0 / safe)
+        step = np.where((z > 0) & (step >= lo) & (step <= hi), step, 0.5 * (lo + hi))
         moved = np.max(np.abs(step - x), initial=0.0)
         x = step
-        if moved <= 1e-14 * (1.0 + np.max(np.abs(x), initial=0.0)):
+        if moved <= 1e-12 * (1.0 + np.max(np.abs(x), initial=0.0)):
             break
     return np.where(below, bounds[0], np.where(above, bounds[1], x))
 
