@@ -57,6 +57,9 @@ log = logging.getLogger(__name__)
 #: Early stopping of the climb that polishes a fit at full resolution after ``refine_bins``:
 #: it stops once five iterations have added less than 0.001 nats.
 POLISH_STALL = (5, 1e-3)
+#: Whether climbs stop when they stall (``stall=`` of :func:`fit` and the fits built on it).
+#: False runs every climb to the optimiser's own convergence: what the tests compare against.
+EARLY_STOPPING = True
 #: The resolution at which many users' fits are polished (:func:`optimo.fit_cohort`,
 #: :func:`optimo.fit_archetypes`): their models then predict at full resolution. On the VR data
 #: ("adv" family, 100 users) the users' test rmse_f was the same to five decimals (0.06321)
@@ -814,7 +817,7 @@ def _ascend_steps(run: Climb, max_iter: int, bounds, patience: int = 40,
                     abs(best[0] - other) < 0.05 for other in known):
                 why = "duplicate"
                 break
-            if stall is not None:
+            if stall is not None and EARLY_STOPPING:
                 while len(by_iteration) <= counter[0]:
                     by_iteration.append(best[0])
                 if len(by_iteration) > stall[0] and (

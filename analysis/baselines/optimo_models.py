@@ -53,14 +53,14 @@ the comparison to rank, not a replacement. Its cohort variant learns the populat
 (Θ, σ_t, σ_f, w_tr, w_ti) with w_it held at 0 in every user and in the population
 (:func:`optimo.fit_cohort` takes the family's ``prior_sd`` as part of each user's likelihood).
 
-**The cohort variants of "rev" and "adv" on turn-based data** did badly where measured: on the
-first 25 VR users (``trustseek compare``, trials 1-5 -> 6-10) ``OPTIMo_fine_cohort_adv`` scored
-0.263 and ``OPTIMo_fine_cohort_rev`` 0.140 against persistence's 0.098, the pooled "adv" fit's
-0.080 and the users alone with "adv" 0.117, and each took about 18 minutes (ten rounds, not
-converged; in the last, many users' fits ended on the bounds of w_td and the noise scales).
-Five reports per user inform 13 parameters weakly; why the empirical Bayes rounds end worse
-than the users alone there is not established (on 12 of those users, four rounds gave 0.108
-against 0.112 alone). Neither is a default model.
+**The cohort variants of "rev" and "adv" on turn-based data.** With the empirical Bayes rounds
+of an earlier :func:`optimo.fit_cohort` they did badly: on the first 25 VR users
+``OPTIMo_fine_cohort_adv`` scored 0.263 and ``OPTIMo_fine_cohort_rev`` 0.140 against persistence's
+0.098 and the pooled "adv" fit's 0.080, in about 18 minutes each (the rounds did not converge).
+Centred on the pooled fit, with the spread chosen by forward chaining, ``OPTIMo_fine_cohort_adv``
+scored 0.079, 0.059, 0.063 and 0.058 on the four 25-user parts of the VR data (pooled "adv" 0.080,
+0.058, 0.063, 0.059) and 0.063 on all 100 (pooled 0.064); it is a default model, as are the
+"adv" archetypes.
 
 A report made before the first session (``UserSplit.initial_f``) is not used: the fits start
 from a uniform belief, and the test forecasts from the last training belief.

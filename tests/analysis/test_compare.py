@@ -248,3 +248,30 @@ def test_the_adv_family_is_offered_in_every_mode():
     # the automatic choice shares the fine window's fits of every family
     assert auto.family_fits["adv"] is cohort.fits
     assert set(auto.family_fits) == {"thesis", "rev", "adv"}
+
+
+def test_early_stopping_does_not_change_the_winner(monkeypatch):
+    # the comparison with every climb stopped when it stalls, and with every climb run to the
+    # optimiser's own convergence: the same winner, the same order, nearly the same scores
+    import optimo.fitting
+    from analysis.baselines.optimo_models import FAMILIES
+    from analysis.baselines.persistence import Persistence
+
+    # (stopping every climb after five iterations reorders these models: checked)
+    users = datasets.sample_cohort(4, seed=3, sessions=5, session_s=30.0)
+    frames = pd.concat([u.frames for u in users], ignore_index=True)
+
+    def models():
+        fast = dict(restarts=2, seed=0, bins=60, coarse_bins=30)
+        thesis, adv = (OPTIMoFits("fine", **fast, **FAMILIES[f]) for f in ("", "adv"))
+        return [OPTIMoModel("pooled", fits=thesis, name="pooled"),
+                OPTIMoModel("cohort", fits=thesis, name="cohort"),
+                OPTIMoModel("pooled", fits=adv, name="pooled_adv"),
+                OPTIMoModel("cohort", fits=adv, name="cohort_adv"), Persistence()]
+
+    early = compare_models(frames, models(), train_sessions=3).table()["rmse_mean"]
+    monkeypatch.setattr(optimo.fitting, "EARLY_STOPPING", False)
+    full = compare_models(frames, models(), train_sessions=3).table()["rmse_mean"]
+    assert early.idxmin() == full.idxmin()
+    assert list(early.sort_values().index) == list(full.sort_values().index)
+    assert np.max(np.abs(early - full)) < 0.002
