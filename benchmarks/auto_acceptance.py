@@ -18,6 +18,27 @@ Wilcoxon signed-rank p of the per-user RMSE_f beside it.
 
     python benchmarks/auto_acceptance.py [--users 10] [--seeds 3 4] [--session-s 30] [--jobs 2]
         [--sets sampled,reputation,humans] [--vr]
+
+Measured (``--users 8 --seeds 3 4``, 30-s sessions, two cores shared with another job; 33 min):
+
+============  ======  ===========  ==================  =========  ==========================
+data          auto    persistence  Wilcoxon p (worse)  rank gap   auto chose
+============  ======  ===========  ==================  =========  ==========================
+sampled:3     0.141   0.148        0.58                -0.38      adv pooled (best: thesis
+                                                                  cohort 0.117)
+sampled:4     0.123   0.120        0.68                -0.38      rev cohort (best: thesis
+                                                                  cohort 0.106)
+reputation:3  0.079   0.147        0.97                -2.88      rev archetypes (best)
+reputation:4  0.074   0.127        0.99                -3.25      adv archetypes (best)
+humans:3      0.094   0.058        0.055               +2.00      adv pooled (persistence best)
+humans:4      0.057   0.057        0.47                +0.19      rev cohort (best: Beta
+                                                                  population 0.037)
+============  ======  ===========  ==================  =========  ==========================
+
+The Nemenyi critical difference was 2.67 (six models, eight users): auto was never significantly
+worse than persistence, but its mean was above persistence's on two of the six (sampled:4,
+humans:3). Its inner fold holds two reports per user (16 in all), too few to tell the families
+apart: on both sampled cohorts it passed over the thesis family's cohort fit, the best model.
 """
 
 from __future__ import annotations
