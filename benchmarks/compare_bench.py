@@ -15,8 +15,8 @@ and every baseline), and reports the peak memory of the largest process.
 Measured (two-core machine, ``--jobs 2``): the VR data's 100 users with each tree's default models,
 257.9 s wall and 464 s CPU for b5b16bd against 99.5 s and 163 s now (2.59x wall, 2.84x CPU; the
 models both trees run scored the same to 0.001 except the thesis family's fine pooled and
-coarse cohort, now 0.085 and 0.084 against 0.094 and 0.094); ``--large 1000``: 540 s wall, 797 s CPU, 521 MB
-in the largest process.
+coarse cohort, now 0.085 and 0.084 against 0.094 and 0.094); ``--large 1000``: 540 s wall,
+797 s CPU, 521 MB in the largest process.
 """
 
 from __future__ import annotations
