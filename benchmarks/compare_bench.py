@@ -13,7 +13,8 @@ runs use the same data, models by default their own defaults, and the same ``--j
 and every baseline), and reports the peak memory of the largest process.
 
 Measured (two-core machine, ``--jobs 2``): the VR data's 100 users with each tree's default models,
-257.9 s wall and 464 s CPU for b5b16bd against 99.5 s and 163 s now (2.59x wall, 2.84x CPU; the
+257.9 s wall and 464 s CPU for b5b16bd against 99.5 s and 163 s at a45dbbb (2.59x wall, 2.84x
+CPU); 211.4 s and 378 s against 108.0 s and 174 s at 106b178 (1.96x wall, 2.18x CPU; the
 models both trees run scored the same to 0.001 except the thesis family's fine pooled and
 coarse cohort, now 0.085 and 0.084 against 0.094 and 0.094); ``--large 1000``: 540 s wall,
 797 s CPU, 521 MB in the largest process.
