@@ -53,7 +53,9 @@ from .cohort import (
     _inverse,
     _Picture,
     _pictures,
+    _stacked,
     _template_options,
+    check_train,
     log_spread,
 )
 from .evidence import Evidence
@@ -238,11 +240,9 @@ def fit_archetypes(train: Mapping, k: int | str = "bic", max_k: int = 3, restart
     -------
     ArchetypeFit
     """
-    if not isinstance(train, Mapping) or len(train) < 2:
+    check_train(train)
+    if len(train) < 2:
         raise ValueError("train must map at least two users to Evidence")
-    bad = [u for u, ev in train.items() if not isinstance(ev, Evidence) or len(ev) == 0]
-    if bad:
-        raise ValueError(f"train must map users to non-empty Evidence; not so for {bad[:5]}")
     if k != "bic" and (isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= len(train)):
         raise ValueError(f"k must be 'bic' or an integer in 1 .. {len(train)}, got {k!r}")
     if isinstance(max_k, bool) or not isinstance(max_k, int) or max_k < 1:
@@ -412,10 +412,7 @@ def _em(pictures, mixture: Mixture, hyper: Population, free: np.ndarray, iterati
     n, size, k = len(pictures), pictures[0].u.size, mixture.k
     mu0, sd0 = hyper.mean[:size], hyper.sd[:size]
     lo, hi = natural_bounds(size)
-    curv = np.stack([p.curv for p in pictures])
-    u = np.stack([p.u for p in pictures])
-    g = np.stack([p.grad for p in pictures])
-    cu = np.einsum("nij,nj->ni", curv, u)
+    curv, u, g, cu = _stacked(pictures)
     eye = np.eye(size)[None]
     comps = list(mixture.components)
     weights = mixture.weights.copy()

@@ -242,11 +242,7 @@ def fit_cohort(train: Mapping, restarts: int = 10, seed: int | None = 0, jobs: i
     -------
     CohortFit
     """
-    if not isinstance(train, Mapping) or not train:
-        raise ValueError("train must be a non-empty mapping of user -> Evidence")
-    bad = [u for u, ev in train.items() if not isinstance(ev, Evidence) or len(ev) == 0]
-    if bad:
-        raise ValueError(f"train must map users to non-empty Evidence; not so for {bad[:5]}")
+    check_train(train)
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ValueError(f"jobs must be a positive integer, got {jobs!r}")
     if isinstance(max_rounds, bool) or not isinstance(max_rounds, int) or max_rounds < 1:
@@ -568,6 +564,23 @@ def _curvature(u: np.ndarray, points: np.ndarray, grad: np.ndarray, loglik: floa
     return _Picture(u=u.copy(), grad=basis @ (basis.T @ slope), curv=curv, loglik=loglik)
 
 
+def _stacked(pictures: list[_Picture]) -> tuple[np.ndarray, ...]:
+    """The pictures as arrays: curvatures C_j (n, S, S), optima u_j and gradients g_j (n, S),
+    and C_j u_j."""
+    curv = np.stack([p.curv for p in pictures])
+    u = np.stack([p.u for p in pictures])
+    return curv, u, np.stack([p.grad for p in pictures]), np.einsum("nij,nj->ni", curv, u)
+
+
+def check_train(train) -> None:
+    """A cohort's training data: a non-empty mapping of user -> non-empty Evidence."""
+    if not isinstance(train, Mapping) or not train:
+        raise ValueError("train must be a non-empty mapping of user -> Evidence")
+    bad = [u for u, ev in train.items() if not isinstance(ev, Evidence) or len(ev) == 0]
+    if bad:
+        raise ValueError(f"train must map users to non-empty Evidence; not so for {bad[:5]}")
+
+
 def _empirical_bayes(pictures: list[_Picture], pop: Population, hyper: Population,
                      step: np.ndarray | None = None):
     """The population that maximises the users' Laplace marginal likelihood under the
@@ -595,10 +608,7 @@ def _empirical_bayes(pictures: list[_Picture], pop: Population, hyper: Populatio
 
     n, size = len(pictures), pictures[0].u.size
     mu0, sd0 = hyper.mean[:size], hyper.sd[:size]
-    curv = np.stack([p.curv for p in pictures])                          # (n, S, S)
-    u = np.stack([p.u for p in pictures])                                # (n, S)
-    g = np.stack([p.grad for p in pictures])
-    cu = np.einsum("nij,nj->ni", curv, u)
+    curv, u, g, cu = _stacked(pictures)
     lo, hi = natural_bounds(size)
 
     def posterior(mu, log_tau):
@@ -716,10 +726,7 @@ def _em_step(pictures: list[_Picture], pop: Population, hyper: Population,
     """
     n, size = len(pictures), pictures[0].u.size
     mu0, sd0 = hyper.mean[:size], hyper.sd[:size]
-    curv = np.stack([p.curv for p in pictures])                          # (n, S, S)
-    u = np.stack([p.u for p in pictures])                                # (n, S)
-    g = np.stack([p.grad for p in pictures])
-    cu = np.einsum("nij,nj->ni", curv, u)
+    curv, u, g, cu = _stacked(pictures)
     lo, hi = natural_bounds(size)
 
     def posterior(mu, tau):
